@@ -4,6 +4,7 @@
 //! bus and hands over to [`run_drive_sim`]; the state changes are logged to stderr.
 
 use std::path::PathBuf;
+use std::time::Duration;
 
 use anyhow::Context;
 
@@ -50,6 +51,10 @@ pub struct DriveSimArgs {
     /// Servo model: quick stop deceleration (rad/s^2).
     #[arg(long, value_name = "RAD_S2", default_value_t = ServoModel::DEFAULT.quick_stop_decel_rad_s2)]
     pub servo_quick_stop_decel_rad_s2: f64,
+    /// Servo model: the master's feed-forward is the load alone, without the motor's own
+    /// inertial torque (pmc's tables include it; docs/drive-sim.md, "The servo model").
+    #[arg(long)]
+    pub servo_feed_forward_without_inertia: bool,
     /// Stop NODE's heartbeat: from power-on (NODE), SECONDS after the first SYNC (NODE@SECONDS)
     /// or at SYNC number K (NODE@#K). Repeatable, one per node.
     #[arg(long, value_name = "NODE[@WHEN]", value_parser = SimFaultSwitch::parse_stop_heartbeat)]
@@ -61,6 +66,11 @@ pub struct DriveSimArgs {
     /// Make NODE stop answering anything at WHEN (SECONDS after the first SYNC, or #K).
     #[arg(long, value_name = "NODE@WHEN", value_parser = SimFaultSwitch::parse_silent)]
     pub fault_silent: Vec<SimFaultSwitch>,
+    /// In Operation Enabled, no SYNC for this long is an RPDO timeout: each drive sends EMCY
+    /// 0x8250 and goes to Fault on its own (its reaction to a lost master). Default: 20 SYNC
+    /// periods, at least 100 ms; 0 switches the check off.
+    #[arg(long, value_name = "MS")]
+    pub sync_timeout_ms: Option<u64>,
     /// Make NODE refuse Operation Enabled: it stays in Switched On.
     #[arg(long, value_name = "NODE", value_parser = SimFaultSwitch::parse_refuse_enable)]
     pub fault_refuse_enable: Vec<SimFaultSwitch>,
@@ -111,11 +121,16 @@ fn build_config(args: &DriveSimArgs, cell: &CellConfig) -> anyhow::Result<DriveS
         natural_frequency_rad_s: args.servo_natural_frequency_rad_s,
         damping_ratio: args.servo_damping,
         quick_stop_decel_rad_s2: args.servo_quick_stop_decel_rad_s2,
+        inertia_in_feed_forward: !args.servo_feed_forward_without_inertia,
     };
     servo.validate()?;
     let psi = start_angles(args)?;
+    let sync_timeout = args.sync_timeout_ms.map(Duration::from_millis);
     for (d, psi) in cfg.drives.iter_mut().zip(psi) {
         d.servo = servo;
+        if let Some(t) = sync_timeout {
+            d.sync_timeout = (!t.is_zero()).then_some(t);
+        }
         d.position_counts = d
             .units
             .rad_to_counts(psi)
@@ -170,7 +185,7 @@ fn start_message(cfg: &DriveSimConfig, cell: &CellConfig, interface: InterfaceNa
         .collect();
     let mut line = format!(
         "drive-sim: drives {} on {interface} ({}); SYNC period {} us, heartbeat {} ms until \
-         0x1017 is written; servo J = {} kg m^2, wn = {} rad/s, zeta = {}",
+         0x1017 is written; SYNC timeout {}; servo J = {} kg m^2, wn = {} rad/s, zeta = {}",
         nodes.join(", "),
         if cell.can.is_fd() {
             "CAN FD"
@@ -179,6 +194,10 @@ fn start_message(cfg: &DriveSimConfig, cell: &CellConfig, interface: InterfaceNa
         },
         cell.rt.period_us,
         cell.heartbeat.producer_ms,
+        match cfg.drives[0].sync_timeout {
+            Some(t) => format!("{} ms", t.as_millis()),
+            None => "off".to_owned(),
+        },
         s.inertia_kg_m2,
         s.natural_frequency_rad_s,
         s.damping_ratio,

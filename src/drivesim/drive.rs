@@ -38,6 +38,13 @@ pub const FAULT_REACTION_TIMEOUT: Duration = Duration::from_millis(20);
 pub const EMCY_FOLLOWING_ERROR: u16 = 0x8611;
 /// EMCY 0x8210: PDO not processed due to length error (CiA 301).
 pub const EMCY_PDO_LENGTH: u16 = 0x8210;
+/// EMCY 0x8250: RPDO timeout (CiA 301): no SYNC with its RPDO for the SYNC timeout.
+pub const EMCY_RPDO_TIMEOUT: u16 = 0x8250;
+/// Most missed SYNC periods a drive bridges by extrapolating its target (docs/drive-sim.md,
+/// "Missed SYNCs").
+pub const MAX_EXTRAPOLATED_SYNCS: u64 = 10;
+/// A target step (counts per period) below which a drive does not look for missed SYNCs.
+pub const BRIDGE_MIN_STEP_COUNTS: f64 = 100.0;
 /// 0x1000 device type of the sim: servo drive (0x0002) of profile 402 (0x0192).
 pub const SIM_DEVICE_TYPE: u32 = 0x0002_0192;
 
@@ -61,6 +68,9 @@ pub struct SimDriveConfig {
     pub servo: ServoModel,
     /// Injected faults.
     pub faults: SimFaults,
+    /// In Operation Enabled, no SYNC for this long is an RPDO timeout: EMCY 0x8250 and the
+    /// fault reaction (the drive's reaction to losing its master). `None`: never.
+    pub sync_timeout: Option<Duration>,
 }
 
 impl SimDriveConfig {
@@ -76,8 +86,15 @@ impl SimDriveConfig {
             position_counts: 0,
             servo: ServoModel::DEFAULT,
             faults: SimFaults::default(),
+            sync_timeout: Some(default_sync_timeout(period_us)),
         }
     }
+}
+
+/// The SYNC timeout a drive of a cell with SYNC period `period_us` gets unless told otherwise:
+/// 20 periods, at least 100 ms (so that a loaded test machine's hiccup is not a lost master).
+pub fn default_sync_timeout(period_us: u32) -> Duration {
+    Duration::from_micros(u64::from(period_us) * 20).max(Duration::from_millis(100))
 }
 
 /// Something that happened in a drive, for the log (`Display` gives the line).
@@ -123,6 +140,16 @@ pub enum SimEvent {
     HeartbeatStopped,
     /// `--fault-silent` took effect.
     Silent,
+    /// SYNC periods passed without a SYNC: the target was extrapolated over them.
+    SyncsMissed {
+        /// Periods bridged.
+        periods: u64,
+    },
+    /// No SYNC for the SYNC timeout in Operation Enabled: EMCY 0x8250, fault.
+    SyncTimeout {
+        /// The timeout (ms).
+        timeout_ms: u64,
+    },
     /// The position error passed 0x6065: fault.
     FollowingError {
         /// Target minus actual (counts).
@@ -186,6 +213,14 @@ impl fmt::Display for SimEvent {
             Self::Emcy { code } => write!(f, "EMCY 0x{code:04X} sent"),
             Self::HeartbeatStopped => f.write_str("heartbeat stopped (--fault-stop-heartbeat)"),
             Self::Silent => f.write_str("silent from now on (--fault-silent)"),
+            Self::SyncsMissed { periods } => write!(
+                f,
+                "{periods} SYNC period(s) without a SYNC: target extrapolated over them"
+            ),
+            Self::SyncTimeout { timeout_ms } => write!(
+                f,
+                "no SYNC for {timeout_ms} ms in Operation Enabled: RPDO timeout, EMCY 0x8250"
+            ),
             Self::FollowingError { error_counts } => {
                 write!(f, "following error {error_counts} counts exceeds 0x6065")
             }
@@ -286,6 +321,13 @@ pub struct SimDrive {
     plant: ServoPlant,
     position_counts: i32,
     previous_target_counts: i32,
+    /// The target's step at the last sample (counts per period): the missed-SYNC extrapolation.
+    target_step_counts: i64,
+    /// The step before it.
+    previous_target_step_counts: i64,
+    /// The net torque of the last sample (N m), not yet integrated: the load over its period
+    /// needs the next target (the module documentation of `servo`).
+    deferred_net_nm: Option<f64>,
     previous_position_counts: i32,
     was_enabled: bool,
     torque_permille: i16,
@@ -295,6 +337,8 @@ pub struct SimDrive {
     heartbeat_next: Option<Duration>,
     syncs: u32,
     first_sync: Option<Duration>,
+    last_sync: Option<Duration>,
+    syncs_missed: u64,
     tpdo_sync_count: u8,
     heartbeat_stopped: bool,
     silent: bool,
@@ -330,6 +374,9 @@ impl SimDrive {
             plant: ServoPlant::at_rest(cfg.position_counts),
             position_counts: cfg.position_counts,
             previous_target_counts: cfg.position_counts,
+            target_step_counts: 0,
+            previous_target_step_counts: 0,
+            deferred_net_nm: None,
             previous_position_counts: cfg.position_counts,
             was_enabled: false,
             torque_permille: 0,
@@ -339,6 +386,8 @@ impl SimDrive {
             heartbeat_next: None,
             syncs: 0,
             first_sync: None,
+            last_sync: None,
+            syncs_missed: 0,
             tpdo_sync_count: 0,
             heartbeat_stopped: false,
             silent: false,
@@ -565,6 +614,17 @@ impl SimDrive {
             let next = due + period;
             self.heartbeat_next = Some(if next <= now { now + period } else { next });
         }
+        if let (Some(timeout), Some(last)) = (self.cfg.sync_timeout, self.last_sync)
+            && self.state == Cia402State::OperationEnabled
+            && now.saturating_sub(last) > timeout
+        {
+            // The master is gone (killed, bus down): stop the motor on our own.
+            self.last_sync = None;
+            self.event(SimEvent::SyncTimeout {
+                timeout_ms: timeout.as_millis() as u64,
+            });
+            self.fault(EMCY_RPDO_TIMEOUT, now, out);
+        }
         if self.state == Cia402State::FaultReactionActive
             && self
                 .fault_reaction_since
@@ -689,6 +749,9 @@ impl SimDrive {
         self.set_state(Cia402State::SwitchOnDisabled);
         self.controlword = 0;
         self.target_counts = self.position_counts;
+        self.target_step_counts = 0;
+        self.previous_target_step_counts = 0;
+        self.deferred_net_nm = None;
         self.torque_offset_permille = 0;
         self.torque_permille = 0;
         self.following_error = false;
@@ -764,6 +827,7 @@ impl SimDrive {
     fn on_sync(&mut self, now: Duration, out: &mut DriveFrames) {
         self.syncs = self.syncs.saturating_add(1);
         self.first_sync.get_or_insert(now);
+        self.last_sync = Some(now);
         self.check_faults(now, out);
         if self.silent {
             return;
@@ -776,6 +840,12 @@ impl SimDrive {
             && (0..=4).contains(&self.params.quick_stop_option)
         {
             self.set_state(Cia402State::SwitchOnDisabled);
+        }
+        if let Some(target) = self.pending.and_then(|d| d.target_counts) {
+            let missed = self.missed_syncs(target);
+            if missed > 0 {
+                self.bridge_missed_syncs(missed, now, out);
+            }
         }
         if let Some(data) = self.pending.take() {
             self.apply_rpdo(data, out);
@@ -793,6 +863,65 @@ impl SimDrive {
         if self.state == Cia402State::FaultReactionActive {
             self.fault_reaction_reported = true;
         }
+    }
+
+    /// How many SYNC periods the master skipped before this SYNC, judged by the time the new
+    /// target covers (docs/drive-sim.md, "Missed SYNCs"): the `m` in 1..=[`MAX_EXTRAPOLATED_SYNCS`]
+    /// + 1 whose constant-acceleration extrapolation of the last targets, `r + m s + m (m + 1)
+    /// / 2 a`, lands nearest the new target, counted only if the motor moves (a step of at
+    /// least [`BRIDGE_MIN_STEP_COUNTS`]), one period misses the new target by half a step or
+    /// more, and that `m` explains it four times better. A skipped SYNC of a slow motor costs
+    /// little and is not looked for.
+    fn missed_syncs(&self, new_target: i32) -> u64 {
+        if !(self.state == Cia402State::OperationEnabled && self.csp() && self.was_enabled) {
+            return 0;
+        }
+        let (s, a) = (
+            self.target_step_counts as f64,
+            (self.target_step_counts - self.previous_target_step_counts) as f64,
+        );
+        if s.abs() < BRIDGE_MIN_STEP_COUNTS {
+            return 0;
+        }
+        let advance = f64::from(new_target) - f64::from(self.target_counts);
+        let residual = |m: u64| {
+            let m = m as f64;
+            (advance - m * s - m * (m + 1.0) / 2.0 * a).abs()
+        };
+        let best = (1..=MAX_EXTRAPOLATED_SYNCS + 1)
+            .min_by(|&x, &y| residual(x).total_cmp(&residual(y)))
+            .unwrap_or(1);
+        // One period must be clearly wrong (off by half a step or more: a skip is off by a
+        // whole one), and the better `m` much better.
+        if best > 1 && residual(1) > 0.5 * s.abs() && 4.0 * residual(best) < residual(1) {
+            best - 1
+        } else {
+            0
+        }
+    }
+
+    /// The master skipped `missed` SYNCs (its ticks overran): run the servo model over those
+    /// periods as a real drive's interpolator does, on a target extrapolated linearly from the
+    /// last two (in Operation Enabled in CSP; in other states the model just runs on). No TPDO
+    /// goes out for them: there was no SYNC to answer. A gap longer than
+    /// [`MAX_EXTRAPOLATED_SYNCS`] is not bridged: the motor holds and the next sample starts
+    /// without a derivative kick.
+    fn bridge_missed_syncs(&mut self, missed: u64, now: Duration, out: &mut DriveFrames) {
+        self.syncs_missed = self.syncs_missed.saturating_add(missed);
+        self.event(SimEvent::SyncsMissed { periods: missed });
+        for _ in 0..missed {
+            if self.state == Cia402State::OperationEnabled && self.csp() && self.was_enabled {
+                let step = 2 * self.target_step_counts - self.previous_target_step_counts;
+                let next = i64::from(self.target_counts) + step;
+                self.target_counts = next.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
+            }
+            self.servo_sample(now, out);
+        }
+    }
+
+    /// SYNC periods bridged so far because the master skipped them.
+    pub fn syncs_missed(&self) -> u64 {
+        self.syncs_missed
     }
 
     fn encode_tpdo(&self) -> Option<CanFrame> {
@@ -818,6 +947,22 @@ impl SimDrive {
     /// The servo model at one SYNC (docs/drive-sim.md): sample the position, compute the
     /// torque, check the following error, integrate the plant over the coming period.
     fn servo_sample(&mut self, now: Duration, out: &mut DriveFrames) {
+        if let Some(net_nm) = self.deferred_net_nm.take() {
+            // The period since the last sample: its load is the feed-forward less the motor's
+            // own inertial torque at the target's acceleration over it, which this target
+            // completes (second difference of the last three targets).
+            let inertial_nm = if self.state == Cia402State::OperationEnabled && self.csp() {
+                let step = i64::from(self.target_counts) - i64::from(self.previous_target_counts);
+                let g = &self.gains;
+                (step - self.target_step_counts) as f64
+                    / g.counts_per_rad
+                    / (g.period_s * g.period_s)
+                    * g.inertia_kg_m2
+            } else {
+                0.0
+            };
+            self.plant.step(net_nm + inertial_nm, &self.gains);
+        }
         let p = self.plant.position_actual_counts();
         let enabled = self.state == Cia402State::OperationEnabled;
         let load_nm = self.cfg.units.permille_to_nm(self.torque_offset_permille);
@@ -846,7 +991,11 @@ impl SimDrive {
                         self.previous_position_counts,
                     );
                     torque_nm = (load_nm + u).clamp(-tau_max, tau_max);
-                    self.plant.step(torque_nm - load_nm, &self.gains);
+                    if self.cfg.servo.inertia_in_feed_forward {
+                        self.deferred_net_nm = Some(torque_nm - load_nm);
+                    } else {
+                        self.plant.step(torque_nm - load_nm, &self.gains);
+                    }
                 }
             }
             Cia402State::OperationEnabled => {
@@ -871,6 +1020,9 @@ impl SimDrive {
         }
         self.position_counts = p;
         self.torque_permille = self.to_permille(torque_nm);
+        self.previous_target_step_counts = self.target_step_counts;
+        self.target_step_counts =
+            i64::from(self.target_counts) - i64::from(self.previous_target_counts);
         self.previous_target_counts = self.target_counts;
         self.previous_position_counts = p;
         self.was_enabled = enabled && self.state == Cia402State::OperationEnabled;
@@ -945,6 +1097,7 @@ impl SimDrive {
             Cia402State::OperationEnabled | Cia402State::QuickStopActive
         ) {
             self.plant.hold();
+            self.deferred_net_nm = None;
         }
         self.event(SimEvent::State { from, to });
     }

@@ -21,7 +21,8 @@ pub use bus::{
 pub use dictionary::{PDO_MAX_ENTRIES, PdoConfig};
 pub use drive::{
     DRIVE_EVENTS_MAX, DRIVE_FRAMES_MAX, DriveFrames, EMCY_FOLLOWING_ERROR, EMCY_PDO_LENGTH,
-    FAULT_REACTION_TIMEOUT, SIM_DEVICE_TYPE, SimDrive, SimDriveConfig, SimEvent,
+    EMCY_RPDO_TIMEOUT, FAULT_REACTION_TIMEOUT, MAX_EXTRAPOLATED_SYNCS, SIM_DEVICE_TYPE, SimDrive,
+    SimDriveConfig, SimEvent, default_sync_timeout,
 };
 pub use fault::{
     SIM_DEFAULT_EMCY_CODE, SimFaultParseError, SimFaultSwitch, SimFaultTrigger, SimFaults,

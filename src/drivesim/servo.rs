@@ -42,6 +42,11 @@ pub struct ServoModel {
     pub damping_ratio: f64,
     /// Deceleration of a quick stop (rad/s^2), the sim's 0x6085. Default 10000 rad/s^2.
     pub quick_stop_decel_rad_s2: f64,
+    /// Whether the master's feed-forward includes the motor's own inertial torque `J a` (as
+    /// pmc's planner computes it: its torques include the motor-side inertia). Then the load
+    /// is `tau_ff - J a_ref`, `a_ref` the targets' acceleration; otherwise the load is
+    /// `tau_ff` and the tracking term must accelerate `J` itself. Default true.
+    pub inertia_in_feed_forward: bool,
 }
 
 impl ServoModel {
@@ -51,6 +56,7 @@ impl ServoModel {
         natural_frequency_rad_s: 100.0,
         damping_ratio: 1.0,
         quick_stop_decel_rad_s2: 10_000.0,
+        inertia_in_feed_forward: true,
     };
 
     /// Checks that every parameter is finite and > 0.

@@ -31,6 +31,7 @@ fn config() -> SimDriveConfig {
         position_counts: START,
         servo: ServoModel::DEFAULT,
         faults: SimFaults::default(),
+        sync_timeout: Some(ms(100)),
     }
 }
 
@@ -598,7 +599,14 @@ fn the_model_is_deterministic() {
 
 #[test]
 fn following_error_beyond_the_window_faults_with_emcy_8611() {
-    let mut m = Master::new(config());
+    // A target step with no feed-forward for it: the tracking loop alone must move the motor.
+    let mut m = Master::new(SimDriveConfig {
+        servo: ServoModel {
+            inertia_in_feed_forward: false,
+            ..ServoModel::DEFAULT
+        },
+        ..config()
+    });
     m.start_up(100);
     m.enable();
     // 0x6065 defaults to one revolution.
@@ -896,4 +904,130 @@ fn interpolation_period_encodes_the_cell_period() {
     d.on_tick(Duration::ZERO);
     sdo(&mut d, write(0x60C2, 1, 4, SdoSize::One), ms(0));
     assert!((d.gains().period_s - 0.004).abs() < 1e-15);
+}
+
+/// `slots` cycles of a motion of per-period target steps `step(k)`; `skip` lists the cycles
+/// the master skipped (no RPDO, no SYNC: its tick overran). Returns the TPDO1 per cycle (None
+/// where skipped) and the drive.
+fn run_with_skips(
+    slots: usize,
+    skip: &[usize],
+    step: impl Fn(usize) -> i32,
+) -> (Vec<Option<Tpdo1>>, SimDrive) {
+    let mut m = Master::new(config());
+    m.start_up(100);
+    m.enable();
+    let mut out = Vec::new();
+    let mut target = START;
+    for k in 0..slots {
+        target += step(k);
+        if skip.contains(&k) {
+            m.now += ms(2);
+            out.push(None);
+            continue;
+        }
+        out.push(Some(m.tpdo(0x0F, target, 0)));
+    }
+    (out, m.drive)
+}
+
+#[test]
+fn a_skipped_sync_is_bridged_by_extrapolating_the_target() {
+    // 20 rad/s = 417 counts per 2 ms, then accelerating by 3 counts per period per period.
+    let ramp = |k: usize| 417 + 3 * k.saturating_sub(200) as i32;
+    let (on_time, drive) = run_with_skips(400, &[], ramp);
+    assert_eq!(drive.syncs_missed(), 0, "an accelerating ramp is no skip");
+    let (skipped, drive) = run_with_skips(400, &[150, 151, 300], ramp);
+    assert_eq!(drive.syncs_missed(), 3);
+    // The extrapolation of the last targets is exact on this motion: after the gaps the drive
+    // is where it would have been, with the same torque (no kick from the target's jump).
+    for k in (0..400).filter(|k| ![150, 151, 300].contains(k)) {
+        let (a, b) = (on_time[k].unwrap(), skipped[k].unwrap());
+        assert!(
+            (a.position_actual_counts - b.position_actual_counts).abs() <= 1
+                && (a.torque_actual_permille - b.torque_actual_permille).abs() <= 1,
+            "cycle {k}: {a:?} on time vs {b:?} after skips"
+        );
+    }
+}
+
+#[test]
+fn a_slow_motor_does_not_look_for_skipped_syncs() {
+    // 50 counts per period: under BRIDGE_MIN_STEP_COUNTS, a skip is taken as one period.
+    let (_, drive) = run_with_skips(100, &[50], |_| 50);
+    assert_eq!(drive.syncs_missed(), 0);
+}
+
+#[test]
+fn no_sync_for_the_timeout_in_operation_enabled_is_an_rpdo_timeout_fault() {
+    let mut m = Master::new(config());
+    m.start_up(100);
+    m.enable();
+    let last = m.now;
+    // 100 ms (config()) is not yet a timeout; a moment later it is.
+    assert!(emcy_of(&decoded(&m.drive.on_tick(last + ms(100)))).is_empty());
+    let out = decoded(&m.drive.on_tick(last + ms(101)));
+    assert_eq!(emcy_of(&out)[0].error_code, EMCY_RPDO_TIMEOUT);
+    assert_eq!(m.drive.cia402_state(), Cia402State::FaultReactionActive);
+    m.drive.on_tick(last + ms(200));
+    assert_eq!(m.drive.cia402_state(), Cia402State::Fault);
+
+    // Switched off: the drive waits for ever.
+    let mut m = Master::new(SimDriveConfig {
+        sync_timeout: None,
+        ..config()
+    });
+    m.start_up(100);
+    m.enable();
+    let last = m.now;
+    assert!(emcy_of(&decoded(&m.drive.on_tick(last + ms(10_000)))).is_empty());
+    assert_eq!(m.drive.cia402_state(), Cia402State::OperationEnabled);
+}
+
+/// A smooth motion whose feed-forward is exactly `J a` (a bare motor, as pmc's tables give it
+/// with the motor-side inertia inside): the largest tracking term, with the inertia taken as
+/// part of the feed-forward (default) and without.
+fn tracking_on_a_sinusoid(inertia_in_feed_forward: bool) -> f64 {
+    let mut m = Master::new(SimDriveConfig {
+        servo: ServoModel {
+            inertia_in_feed_forward,
+            ..ServoModel::DEFAULT
+        },
+        ..config()
+    });
+    m.start_up(100);
+    m.enable();
+    let units = DriveUnits::new(NonZeroU32::new(CPR).unwrap(), RATED_NM).unwrap();
+    // 20 rad amplitude at 2 Hz: 3160 rad/s^2 peak, J a = 0.41 N m = 312 per mille.
+    let (amp, w, j) = (20.0, 2.0 * std::f64::consts::TAU, 1.285e-4);
+    let mut worst: f64 = 0.0;
+    for k in 1..=1000 {
+        let t = 0.002 * f64::from(k);
+        // Starts at rest: 1 - cos.
+        let psi = amp * (1.0 - (w * t).cos());
+        let ff_nm = j * amp * w * w * (w * t).cos();
+        let target = START + units.rad_to_counts(psi).unwrap();
+        let ff = units.nm_to_permille(ff_nm).unwrap();
+        let tpdo = m.tpdo(0x0F, target, ff);
+        let u = units.permille_to_nm(tpdo.torque_actual_permille) - units.permille_to_nm(ff);
+        // After the start's transient: the acceleration steps from 0 to its peak at t = 0.
+        if k > 100 {
+            worst = worst.max(u.abs());
+        }
+    }
+    assert_eq!(m.drive.syncs_missed(), 0, "a smooth motion is no skip");
+    worst
+}
+
+#[test]
+fn a_feed_forward_with_the_motor_inertia_leaves_only_a_small_tracking_term() {
+    let with = tracking_on_a_sinusoid(true);
+    let without = tracking_on_a_sinusoid(false);
+    // Without: the loop supplies J a itself (0.41 N m peak) plus its transient.
+    assert!(without > 0.3, "{without}");
+    // With: what is left is the targets' rounding and the period's sampling, a few per mille.
+    eprintln!(
+        "largest tracking term: {with} N m with the inertia in the feed-forward, {without} without"
+    );
+    assert!(with < 0.02, "{with} vs {without}");
 }

@@ -1,0 +1,211 @@
+//! hil-test of `pmc replay` on a real kernel CAN bus (vcan0): the 1 Hz heuristic table over 20
+//! cycles against `pmc drive-sim`, through the one command (docs/replay.md).
+//!
+//! Asserts counts and content only (docs/hil.md: timing inside UML means nothing): no missed
+//! frames (every tick's five frames sent, every drive's TPDO received each tick, nothing
+//! duplicated, no telemetry lost), every tick of the 20 cycles streamed, and per motor a least
+//! torque margin that matches the table's own prediction within the servo model's tracking
+//! term (docs/drive-sim.md: torque actual = feed-forward + tracking term, so
+//! |least margin - predicted| <= max |tracking torque| observed, plus the per-mille rounding).
+//!
+//! ```sh
+//! cargo test --test hil_replay --no-run
+//! PMC_HIL_TARGETS=hil_replay hil-tests/run-hil.sh
+//! ```
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use peppermill::{CellConfig, NodeId, PmcConfig, read_file, startup_sdo_writes};
+
+const IFACE: &str = "vcan0";
+const CYCLES: u64 = 20;
+/// One per-mille step of the 1.3 N m rated torque, twice (feed-forward and torque actual are
+/// each rounded to per mille on the wire).
+const ROUNDING_NM: f64 = 2.0 * 0.5 * 1.3 / 1000.0;
+
+fn manifest() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn pmc() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_pmc"))
+}
+
+/// Fails loudly unless run through hil-tests/uml/run.sh (or on a host with vcan0).
+fn require_bus() -> String {
+    match std::env::var("PMC_HIL_BUS") {
+        Ok(b) if !b.is_empty() => b,
+        _ => panic!(
+            "PMC_HIL_BUS is not set: this hil-test needs a real SocketCAN vcan0. Run it as \
+             `PMC_HIL_TARGETS=hil_replay hil-tests/run-hil.sh` (docs/hil.md)"
+        ),
+    }
+}
+
+struct TempDir(PathBuf);
+
+impl TempDir {
+    fn new(name: &str) -> Self {
+        let d = std::env::temp_dir().join(format!("pmc-replay-hil-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        Self(d)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// The shipped cell at a 10 ms period, with a heartbeat timeout and TPDO limit that a loaded
+/// single-CPU guest cannot trip by accident (as hil-tests/executor.rs does).
+fn cell_toml(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
+    let mut out = text;
+    for (from, to) in [
+        ("period-us = 2000", "period-us = 10000"),
+        (
+            "heartbeat-consumer-timeout-ms = 250",
+            "heartbeat-consumer-timeout-ms = 3000",
+        ),
+        ("missed-tpdo-limit = 3", "missed-tpdo-limit = 50"),
+    ] {
+        assert!(out.contains(from), "cell.toml has no line {from:?}");
+        out = out.replacen(from, to, 1);
+    }
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, out).unwrap();
+    path
+}
+
+fn num(v: &serde_json::Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("summary has no number {key:?}: {v}"))
+}
+
+#[test]
+#[ignore = "needs a CAN bus"]
+fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
+    let bus = require_bus();
+    let dir = TempDir::new("1hz");
+    let cell_path = cell_toml(&dir.0);
+    let table_path = dir.0.join("T.pmct");
+
+    let plan = Command::new(pmc())
+        .args(["plan", "--freq", "1", "--method", "heuristic", "--out"])
+        .arg(&table_path)
+        .current_dir(manifest())
+        .output()
+        .expect("pmc plan runs");
+    assert!(
+        plan.status.success(),
+        "pmc plan: {}",
+        String::from_utf8_lossy(&plan.stderr)
+    );
+
+    // The cell accepts the table (positions, speeds, torques; the executor checks it too) and
+    // it starts at rest: drive-sim powers on at its first sample (--start-at-table).
+    let table = read_file(&table_path).unwrap();
+    let cell = CellConfig::load(&cell_path).unwrap();
+    let robot = PmcConfig::load(&manifest().join("rt-config/pmc.toml")).unwrap();
+    peppermill::validate_for_cell(&table, &cell, robot.robot.model_hash())
+        .expect("the 1 Hz heuristic table fits the cell's limits");
+    let first = &table.records()[0];
+    assert!(first.psi_dot.iter().all(|v| v.abs() <= 0.01), "{first:?}");
+
+    let out = Command::new(pmc())
+        .arg("replay")
+        .arg(&table_path)
+        .args(["--cycles", &CYCLES.to_string(), "--iface", IFACE, "--cell"])
+        .arg(&cell_path)
+        .arg("--json")
+        .current_dir(manifest())
+        .output()
+        .expect("pmc replay runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!(
+        "--- pmc replay ({}) on {bus}\n{stdout}{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "pmc replay failed: {}", out.status);
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+
+    let ticks_per_cycle = num(&s, "ticks_per_cycle") as u64;
+    assert_eq!(ticks_per_cycle, 100, "1 s at 10 ms");
+    assert_eq!(num(&s, "executor_cycles") as u64, CYCLES * ticks_per_cycle);
+    assert_eq!(
+        s["executor_stop"],
+        format!("--cycles {} done", CYCLES * ticks_per_cycle)
+    );
+    let ticks = num(&s, "ticks") as u64;
+    let misses = num(&s, "deadline_misses") as u64;
+    // Every tick of the 20 cycles streamed the table (a skipped tick would send nothing).
+    assert_eq!(num(&s, "streamed_ticks") as u64, CYCLES * ticks_per_cycle);
+    // No missed frames: the drives answered every SYNC with one TPDO each. Under UML a TPDO
+    // can reach the executor one tick late: that tick counts it missing and the next one
+    // duplicate (bad_frames), so a lost frame is a missing one without its duplicate. On a
+    // real-time host neither may happen.
+    let missing = num(&s, "tpdo_missing") as u64;
+    let duplicate = num(&s, "tpdo_duplicate") as u64;
+    assert_eq!(
+        missing, duplicate,
+        "TPDOs lost: {missing} missing, {duplicate} late"
+    );
+    assert_eq!(num(&s, "bad_frames") as u64, duplicate);
+    if bus != "uml" {
+        assert_eq!(missing, 0, "TPDOs late on a host bus");
+        assert_eq!(misses, 0, "deadline misses at a 10 ms period");
+    }
+    assert_eq!(num(&s, "can_errors"), 0.0);
+    assert_eq!(num(&s, "telemetry_dropped"), 0.0);
+    assert_eq!(
+        num(&s, "telemetry_lost") as u64,
+        misses,
+        "only skipped ticks leave gaps"
+    );
+    assert_eq!(num(&s, "telemetry_samples") as u64 + misses, ticks);
+    assert_eq!(
+        num(&s, "frames_sent") as u64,
+        5 * (ticks - misses),
+        "4 RPDO1 + SYNC per tick"
+    );
+    // The loop's received frames: the TPDOs of every SYNC (four per tick), and what else the
+    // drives sent in the cyclic phase (heartbeats); at least the TPDOs.
+    let received = num(&s, "frames_received") as u64;
+    let sdo = 4 * (startup_sdo_writes(NodeId::new(1).unwrap(), 100).len() as u64 + 1);
+    assert!(
+        received >= 4 * (ticks - misses),
+        "{received} frames received < 4 TPDOs x {ticks} ticks (startup SDO answers: {sdo})"
+    );
+
+    let motors = s["motors"].as_array().expect("motors");
+    assert_eq!(motors.len(), 4);
+    for m in motors {
+        let name = m["name"].as_str().unwrap();
+        let predicted = num(m, "predicted_margin_at_ticks_nm");
+        let predicted_table = num(m, "predicted_margin_nm");
+        let least = num(m, "least_margin_nm");
+        let tracking = num(m, "max_tracking_torque_nm");
+        // Sampling the table at the executor's ticks can only miss a little of its peak.
+        assert!(
+            predicted >= predicted_table - 1e-9 && predicted - predicted_table < 0.05,
+            "{name}: predicted {predicted_table} (table) vs {predicted} (at ticks)"
+        );
+        assert!(
+            (least - predicted).abs() <= tracking + ROUNDING_NM,
+            "{name}: least margin {least} N m vs predicted {predicted} N m: off by more than \
+             the largest tracking torque {tracking} N m"
+        );
+        // The tracking term is a correction, not the torque: it stays well under the peak.
+        assert!(tracking < 1.0, "{name}: tracking torque {tracking} N m");
+        assert!(
+            least > 0.0,
+            "{name}: the torque saturated (least margin {least})"
+        );
+    }
+}
