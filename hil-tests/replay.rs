@@ -117,6 +117,19 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
     let first = &table.records()[0];
     assert!(first.psi_dot.iter().all(|v| v.abs() <= 0.01), "{first:?}");
 
+    // `pmc monitor --plain` on the same cell's telemetry, started before the replay: it waits
+    // for the executor, then prints one line per completed robot cycle.
+    let monitor_out = dir.0.join("monitor.txt");
+    let mut monitor = Command::new(pmc())
+        .args(["monitor", "--plain", "--cell"])
+        .arg(&cell_path)
+        .current_dir(manifest())
+        .stdout(std::fs::File::create(&monitor_out).unwrap())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("pmc monitor starts");
+    std::thread::sleep(std::time::Duration::from_millis(500));
+
     let out = Command::new(pmc())
         .arg("replay")
         .arg(&table_path)
@@ -132,8 +145,16 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
         out.status,
         String::from_utf8_lossy(&out.stderr)
     );
+    // The monitor has seen the last sample by now (it polls every few ms); stop it.
+    std::thread::sleep(std::time::Duration::from_millis(1000));
+    // SAFETY: plain kill(2) on our own child's pid.
+    unsafe { libc::kill(monitor.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = monitor.wait();
+    let monitor_text = std::fs::read_to_string(&monitor_out).unwrap();
+    eprintln!("--- pmc monitor --plain\n{monitor_text}");
     assert!(out.status.success(), "pmc replay failed: {}", out.status);
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    check_monitor_lines(&monitor_text, &s);
 
     let ticks_per_cycle = num(&s, "ticks_per_cycle") as u64;
     assert_eq!(ticks_per_cycle, 100, "1 s at 10 ms");
@@ -206,6 +227,52 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
         assert!(
             least > 0.0,
             "{name}: the torque saturated (least margin {least})"
+        );
+    }
+}
+
+/// The `pmc monitor --plain` lines of the replay (docs/monitor.md): one `cycle` line for each
+/// robot cycle it saw from its start to its end (the first is whole: the monitor started before
+/// the table; the 20th never ends, the executor stops in it), in the documented format, the
+/// table's id, method and frequency, per motor a least margin that is the replay's own, OK.
+fn check_monitor_lines(text: &str, s: &serde_json::Value) {
+    let table = format!("table 0x{:016x} heuristic 1 Hz", s["table_id"].as_u64().unwrap());
+    let cycles: Vec<&str> = text.lines().filter(|l| l.starts_with("cycle ")).collect();
+    assert_eq!(
+        cycles.len() as u64,
+        CYCLES - 1,
+        "one line per completed cycle:\n{text}"
+    );
+    let peak = 3.8;
+    let mut least_pct = [f64::INFINITY; 4];
+    for (k, line) in cycles.iter().enumerate() {
+        let fields: Vec<&str> = line.split(" | ").collect();
+        assert_eq!(fields.len(), 6, "{line}");
+        assert_eq!(fields[0], format!("cycle {k} {table}"), "{line}");
+        let m: Vec<&str> = fields[1].split(' ').collect();
+        assert_eq!(m[0], "margin%", "{line}");
+        for (j, name) in ["1L", "1R", "2L", "2R"].iter().enumerate() {
+            assert_eq!(m[1 + 2 * j], *name, "{line}");
+            let pct: f64 = m[2 + 2 * j].parse().unwrap();
+            least_pct[j] = least_pct[j].min(pct);
+        }
+        assert!(fields[2].starts_with("least ") && fields[2].ends_with(" N m"), "{line}");
+        let misses: u64 = fields[3].strip_prefix("misses ").unwrap().parse().unwrap();
+        assert!(misses <= num(s, "deadline_misses") as u64, "{line}");
+        assert!(fields[4].starts_with("missed-samples "), "{line}");
+        // 0.2 x 3.8 N m is the warning threshold; the replay's least margin is far above it.
+        assert_eq!(fields[5], "OK", "{line}");
+    }
+    // The same telemetry: each motor's least margin over the monitor's lines is the replay's
+    // least margin (one decimal of a per cent), unless the replay's least fell in the cycle
+    // the monitor could not print; the cycles repeat, so then it is within the tracking term.
+    for (j, m) in s["motors"].as_array().unwrap().iter().enumerate() {
+        let replay_pct = 100.0 * num(m, "least_margin_nm") / peak;
+        let tracking_pct = 100.0 * num(m, "max_tracking_torque_nm") / peak;
+        assert!(
+            least_pct[j] >= replay_pct - 0.05 && least_pct[j] - replay_pct <= tracking_pct + 0.05,
+            "motor {j}: monitor {} % vs replay {replay_pct} % (tracking {tracking_pct} %)",
+            least_pct[j]
         );
     }
 }

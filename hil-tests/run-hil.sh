@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 # Test targets (tests/<name>.rs or [[test]] entries of Cargo.toml) that hold hil-tests.
-HIL_TARGETS=(${PMC_HIL_TARGETS:-hil_executor hil_drive_sim})
+HIL_TARGETS=(${PMC_HIL_TARGETS:-hil_executor hil_drive_sim hil_replay})
 
 mapfile -t bins < <(
   cargo test --no-run --message-format=json $(printf -- '--test %s ' "${HIL_TARGETS[@]}") 2>/dev/null |
