@@ -77,6 +77,12 @@ fn cell_toml(dir: &Path) -> PathBuf {
             "heartbeat-consumer-timeout-ms = 3000".into(),
         ),
         ("missed-tpdo-limit = 3", "missed-tpdo-limit = 50".into()),
+        // A stalled single-CPU guest must not stop the cell as an overrun (hil-tests/faults.rs
+        // tests that limit).
+        (
+            "skipped-cycle-limit = 10",
+            "skipped-cycle-limit = 1000".into(),
+        ),
         ("interface = \"vcan0\"", format!("interface = \"{IFACE}\"")),
     ] {
         assert!(out.contains(from), "cell.toml has no line {from:?}");

@@ -180,6 +180,10 @@ pub(super) fn run(args: &ExecutorArgs) -> anyhow::Result<()> {
     print_summary(&summary, &telemetry);
     drop(state); // frees the tables here, off the RT thread
     match summary.stop_reason {
+        // The bus is gone: nothing could be sent, not even the quick stop.
+        Some(r @ crate::rt::StopReason::CanDown { .. }) => {
+            Err(anyhow!("the executor gave the CAN bus up: {r}"))
+        }
         Some(r) if r.is_fault() => Err(anyhow!("the drives were stopped on a fault: {r}")),
         _ => Ok(()),
     }
@@ -223,6 +227,13 @@ impl Ipc {
             server.service_name(),
             telemetry.service_name()
         );
+        let cleanup = server.cleanup();
+        if cleanup.removed > 0 || cleanup.failed > 0 {
+            eprintln!(
+                "iceoryx2: removed the resources of {} dead node(s) ({} could not be removed)",
+                cleanup.removed, cleanup.failed
+            );
+        }
         Ok(Self { server, telemetry })
     }
 }
@@ -440,9 +451,10 @@ fn print_summary(s: &LoopSummary, t: &TelemetryDrainStats) {
     println!("  frames sent      {}", s.frames_sent);
     println!("  frames received  {}", s.frames_received);
     println!(
-        "  deadline misses  {} (max wake-up latency {} us)",
+        "  deadline misses  {} (max wake-up latency {} us, at most {} skipped at once)",
         s.deadline_misses,
-        s.max_wake_latency_ns / 1000
+        s.max_wake_latency_ns / 1000,
+        c.skipped_max
     );
     println!(
         "  telemetry        {} queued, {} dropped, {} published, {} failed",
@@ -457,6 +469,10 @@ fn print_summary(s: &LoopSummary, t: &TelemetryDrainStats) {
         c.tables_switched, c.tables_refused
     );
     println!("  CAN errors       {}", s.can_errors);
+    println!(
+        "  tx failed        {} cycles with frames not sent (at most {} in a row)",
+        c.tx_failed_ticks, c.tx_fail_run_max
+    );
     if let Some(e) = &t.first_error {
         println!("  first telemetry publish error: {e}");
     }

@@ -118,6 +118,8 @@ struct RawRt {
     cpu: i64,
     mlockall: bool,
     missed_tpdo_limit: i64,
+    tx_fail_limit: i64,
+    skipped_cycle_limit: i64,
 }
 
 #[derive(Debug, Deserialize)]
@@ -179,6 +181,11 @@ pub struct CellRt {
     pub mlockall: bool,
     /// Consecutive cycles without a drive's TPDO before the cell stops.
     pub missed_tpdo_limit: u16,
+    /// Consecutive cycles in which some of the cycle's frames could not be written (link down,
+    /// transmit queue full) before the executor gives the bus up and exits.
+    pub tx_fail_limit: u16,
+    /// Most deadlines one overrun may skip; an overrun that skips more stops the cell.
+    pub skipped_cycle_limit: u16,
 }
 
 /// `[monitor]`.
@@ -268,6 +275,8 @@ impl CellConfig {
             cpu: ck.int("rt.cpu", r.cpu, 0, 1023)?,
             mlockall: r.mlockall,
             missed_tpdo_limit: ck.int("rt.missed-tpdo-limit", r.missed_tpdo_limit, 1, 1000)?,
+            tx_fail_limit: ck.int("rt.tx-fail-limit", r.tx_fail_limit, 1, 1000)?,
+            skipped_cycle_limit: ck.int("rt.skipped-cycle-limit", r.skipped_cycle_limit, 1, 1000)?,
         };
         if u64::from(heartbeat.consumer_timeout_ms) * 1000 <= u64::from(rt.period_us) {
             return Err(ck.fail(
@@ -510,7 +519,9 @@ mod tests {
                 sched_fifo_priority: 80,
                 cpu: 1,
                 mlockall: true,
-                missed_tpdo_limit: 3
+                missed_tpdo_limit: 3,
+                tx_fail_limit: 10,
+                skipped_cycle_limit: 10
             }
         );
         assert_eq!(c.monitor.margin_warning_fraction, 0.2);

@@ -107,6 +107,10 @@ pub struct CycleConfig {
     pub heartbeat_timeout_ns: u64,
     /// Consecutive ticks without a drive's TPDO before the cell stops.
     pub missed_tpdo_limit: u16,
+    /// Consecutive ticks with frames not written before the executor gives the bus up.
+    pub tx_fail_limit: u16,
+    /// Most deadlines one overrun may skip before the cell stops.
+    pub skipped_cycle_limit: u64,
     /// Ticks the controlword sequence may take ([`ENABLE_TIMEOUT_MS`]).
     pub enable_timeout_ticks: u64,
     /// Ticks to wait after the quick stop ([`QUICK_STOP_TIMEOUT_MS`]).
@@ -132,6 +136,8 @@ impl CycleConfig {
             peak_torque_nm: cell.drives.map(|d| d.peak_torque_nm),
             heartbeat_timeout_ns: u64::from(cell.heartbeat.consumer_timeout_ms) * 1_000_000,
             missed_tpdo_limit: cell.rt.missed_tpdo_limit,
+            tx_fail_limit: cell.rt.tx_fail_limit,
+            skipped_cycle_limit: u64::from(cell.rt.skipped_cycle_limit),
             enable_timeout_ticks: ticks(ENABLE_TIMEOUT_MS),
             quick_stop_timeout_ticks: ticks(QUICK_STOP_TIMEOUT_MS),
             disable_timeout_ticks: ticks(DISABLE_TIMEOUT_MS),
@@ -236,6 +242,22 @@ pub enum StopReason {
         /// The conversion error.
         error: UnitConvertError,
     },
+    /// One overrun skipped more than `rt.skipped-cycle-limit` deadlines.
+    Overrun {
+        /// Deadlines skipped just before this tick.
+        skipped: u64,
+        /// The limit.
+        limit: u64,
+    },
+    /// Some of the tick's frames could not be written for `rt.tx-fail-limit` ticks in a row
+    /// (interface down, transmit queue full): the executor can no longer command the drives,
+    /// so the loop ends at once, without a quick stop it could not send.
+    CanDown {
+        /// The errno of the last failed write (ENETDOWN 100, ENOBUFS 105, EAGAIN 11, ...).
+        errno: i32,
+        /// Consecutive ticks with frames not written.
+        cycles: u16,
+    },
 }
 
 impl StopReason {
@@ -288,6 +310,17 @@ impl fmt::Display for StopReason {
                     "{drive}: setpoint not sent, holding the last valid one: {error}"
                 )
             }
+            Self::Overrun { skipped, limit } => write!(
+                f,
+                "overrun: {skipped} deadlines skipped at once (rt.skipped-cycle-limit = {limit})"
+            ),
+            Self::CanDown { errno, cycles } => write!(
+                f,
+                "CanDown: the bus took not all frames for {cycles} cycles in a row (errno \
+                 {errno}: {}); the executor cannot command the drives, they must react to the \
+                 master's loss themselves",
+                std::io::Error::from_raw_os_error(*errno)
+            ),
         }
     }
 }
@@ -311,6 +344,23 @@ pub struct CycleCounters {
     pub tables_refused: u64,
     /// Ticks whose table setpoint could not be converted.
     pub setpoint_faults: u64,
+    /// Ticks in which some of the frames could not be written.
+    pub tx_failed_ticks: u64,
+    /// The longest run of such ticks.
+    pub tx_fail_run_max: u16,
+    /// The longest single overrun (deadlines skipped at once).
+    pub skipped_max: u64,
+}
+
+/// What the runner's writes of one tick's frames came to, for [`CycleState::after_writes`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct TxReport {
+    /// Frames the socket refused.
+    pub failed: u8,
+    /// Whether the SYNC (the last frame) was written: only then are TPDOs expected.
+    pub sync_written: bool,
+    /// The errno of the last refused write (0 if none).
+    pub errno: i32,
 }
 
 /// One tick's input.
@@ -372,6 +422,8 @@ pub struct CycleState {
     fault_latched: bool,
     setpoint_held: bool,
     sync_sent: bool,
+    tx_fail_run: u16,
+    misses_seen: u64,
     last_refusal: Option<SwitchRefusal>,
     setpoint: Setpoint,
     t_cycle_s: f64,
@@ -426,6 +478,8 @@ impl CycleState {
             fault_latched: false,
             setpoint_held: false,
             sync_sent: false,
+            tx_fail_run: 0,
+            misses_seen: 0,
             last_refusal: None,
             setpoint: Setpoint::default(),
             t_cycle_s: 0.0,
@@ -453,6 +507,7 @@ impl CycleState {
             self.account_tpdos();
         }
         self.check_faults(input.now_ns);
+        self.check_overrun(input.deadline_misses);
         if let Some(reason) = input.stop {
             self.stop(reason);
         }
@@ -475,9 +530,37 @@ impl CycleState {
         }
         self.encode();
         self.fill_telemetry(input);
+        // Until the runner says otherwise (`after_writes`), the SYNC counts as sent.
         self.sync_sent = true;
         self.phase_ticks = self.phase_ticks.saturating_add(1);
         &self.tx
+    }
+
+    /// The outcome of writing the latest tick's frames. A SYNC that did not go out is answered
+    /// by no TPDO, so the next tick expects none. `rt.tx-fail-limit` ticks in a row with a
+    /// refused frame end the loop at once ([`StopReason::CanDown`], phase [`Phase::Done`]):
+    /// the drives can no longer be commanded, not even to stop.
+    pub fn after_writes(&mut self, report: TxReport) {
+        self.sync_sent = report.sync_written;
+        if report.failed == 0 {
+            self.tx_fail_run = 0;
+            return;
+        }
+        self.counters.tx_failed_ticks += 1;
+        self.tx_fail_run = self.tx_fail_run.saturating_add(1);
+        self.counters.tx_fail_run_max = self.counters.tx_fail_run_max.max(self.tx_fail_run);
+        if self.tx_fail_run >= self.cfg.tx_fail_limit && self.phase != Phase::Done {
+            let reason = StopReason::CanDown {
+                errno: report.errno,
+                cycles: self.tx_fail_run,
+            };
+            if self.stop_reason.is_none() {
+                self.stop_reason = Some(reason);
+            }
+            self.fault_latched = true;
+            self.enter(Phase::Done);
+            self.telemetry.flags = self.flags();
+        }
     }
 
     /// The frames of the latest tick (after [`CycleState::new`]: the first hold frames).
@@ -646,6 +729,20 @@ impl CycleState {
                     None => {}
                 }
             }
+        }
+    }
+
+    /// An overrun that skipped more than `rt.skipped-cycle-limit` deadlines at once stops the
+    /// cell; shorter ones are counted (the runner's deadline misses) and the loop carries on.
+    fn check_overrun(&mut self, deadline_misses: u64) {
+        let skipped = deadline_misses.saturating_sub(self.misses_seen);
+        self.misses_seen = deadline_misses;
+        self.counters.skipped_max = self.counters.skipped_max.max(skipped);
+        if skipped > self.cfg.skipped_cycle_limit && self.phase <= Phase::Running {
+            self.stop(StopReason::Overrun {
+                skipped,
+                limit: self.cfg.skipped_cycle_limit,
+            });
         }
     }
 

@@ -15,7 +15,7 @@ use crate::can::{CanFrame, CanIoError, encode_sync};
 use crate::config::CellRt;
 
 use super::clock::Clock;
-use super::cycle::{CycleCounters, CycleInput, CycleState, Phase, StopReason};
+use super::cycle::{TX_FRAMES, CycleCounters, CycleInput, CycleState, Phase, StopReason, TxReport};
 use super::deadline::DeadlineTimer;
 use super::os::{self, OsError};
 use super::port::CanPort;
@@ -136,12 +136,23 @@ pub fn run_loop<C: Clock, P: CanPort>(
             wake_latency_ns: wake.lateness_ns,
             deadline_misses: timer.missed(),
         };
-        for frame in state.step(&input) {
+        // Every frame is tried even after a refusal (the SYNC matters most); the socket is
+        // non-blocking, so a full queue or a downed link returns at once.
+        let mut tx = TxReport::default();
+        for (i, frame) in state.step(&input).iter().enumerate() {
             match port.send(frame) {
-                Ok(()) => s.frames_sent += 1,
-                Err(_) => s.can_errors += 1,
+                Ok(()) => {
+                    s.frames_sent += 1;
+                    tx.sync_written = i + 1 == TX_FRAMES;
+                }
+                Err(e) => {
+                    s.can_errors += 1;
+                    tx.failed += 1;
+                    tx.errno = errno_of(&e);
+                }
             }
         }
+        state.after_writes(tx);
         s.cycles_run += 1;
         let mut sample = *state.telemetry();
         sample.frames_sent = s.frames_sent;
@@ -168,6 +179,19 @@ pub fn run_loop<C: Clock, P: CanPort>(
     s.stop_reason = state.stop_reason();
     s.final_phase = state.phase();
     s
+}
+
+/// The errno behind a failed write, for [`StopReason::CanDown`].
+fn errno_of(e: &CanIoError) -> i32 {
+    match e {
+        CanIoError::WouldBlock => libc::EAGAIN,
+        CanIoError::TimedOut => libc::ETIMEDOUT,
+        CanIoError::TxQueueFull => libc::ENOBUFS,
+        CanIoError::FdOnClassicBus => libc::EINVAL,
+        CanIoError::Unsupported(_) => libc::EPROTO,
+        CanIoError::Os(errno) => *errno,
+        CanIoError::Io(_) => libc::EIO,
+    }
 }
 
 /// Reads every waiting frame into `rx` (at most [`RX_CAPACITY`] reads); returns how many.
@@ -425,6 +449,151 @@ mod tests {
         ));
         assert_eq!(r.summary.counters.emcy, 1);
         assert_eq!(r.summary.final_phase, Phase::Done);
+    }
+
+    fn controlwords_of_cycle(sent: &[crate::can::CanFrame], cycle: usize) -> Vec<u16> {
+        sent.chunks(5)
+            .nth(cycle)
+            .unwrap()
+            .iter()
+            .filter_map(|f| match decode_frame(f) {
+                Ok(CanMessage::Rpdo1(_, p)) => Some(p.controlword),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_link_down_for_fewer_than_the_limit_is_counted_and_the_loop_carries_on() {
+        // Cycles 20, 21, 22 (sends 100..115): every write fails with ENETDOWN.
+        let r = run(|d| d.fail_sends.push((100, 115, libc::ENETDOWN)), 100, false);
+        let s = r.summary;
+        assert_eq!(s.stop_reason, Some(StopReason::CyclesDone { cycles: 100 }));
+        assert_eq!((s.counters.tx_failed_ticks, s.counters.tx_fail_run_max), (3, 3));
+        assert_eq!(s.can_errors, 15);
+        assert_eq!(s.frames_sent, 5 * s.cycles_run - 15);
+        // No SYNC went out in those cycles, so no TPDO was due: missed-tpdo-limit (3) is not
+        // tripped by the executor's own silence.
+        assert_eq!(s.counters.tpdo_missing, 0);
+    }
+
+    #[test]
+    fn a_link_down_for_good_ends_the_loop_after_tx_fail_limit_cycles_with_can_down() {
+        let r = run(|d| d.fail_sends.push((100, u64::MAX, libc::ENETDOWN)), 1_000, false);
+        let s = r.summary;
+        assert_eq!(
+            s.stop_reason,
+            Some(StopReason::CanDown {
+                errno: libc::ENETDOWN,
+                cycles: 10
+            })
+        );
+        assert_eq!(s.final_phase, Phase::Done);
+        // Cycles 0..20 went out, 20..30 failed; the 10th failing cycle is the last.
+        assert_eq!((s.cycles_run, s.counters.tx_failed_ticks), (30, 10));
+        assert_eq!(s.frames_sent, 100);
+        assert_eq!(r.samples.len() as u64, s.cycles_run, "every tick's sample kept");
+        let last = r.samples.last().unwrap();
+        let want = crate::rt::FLAG_DONE | crate::rt::FLAG_FAULT;
+        assert_eq!(last.flags & want, want);
+        assert_eq!(last.can_errors, 50);
+        let text = StopReason::CanDown {
+            errno: libc::ENETDOWN,
+            cycles: 10,
+        }
+        .to_string();
+        assert!(text.starts_with("CanDown: "), "{text}");
+        assert!(text.contains("errno 100: Network is down"), "{text}");
+    }
+
+    #[test]
+    fn a_refused_sync_is_a_failed_cycle_and_persisting_stops_like_a_downed_link() {
+        // From cycle 20 on, only the SYNC (the 5th frame) is refused with ENOBUFS.
+        let r = run(
+            |d| {
+                for k in 20..100 {
+                    d.fail_sends.push((5 * k + 4, 5 * k + 5, libc::ENOBUFS));
+                }
+            },
+            1_000,
+            false,
+        );
+        let s = r.summary;
+        assert_eq!(
+            s.stop_reason,
+            Some(StopReason::CanDown {
+                errno: libc::ENOBUFS,
+                cycles: 10
+            })
+        );
+        assert_eq!((s.cycles_run, s.frames_sent), (30, 5 * 20 + 4 * 10));
+        assert_eq!(s.counters.tpdo_missing, 0, "no SYNC out, no TPDO due");
+    }
+
+    #[test]
+    fn an_overrun_within_the_limit_is_counted_and_the_loop_carries_on() {
+        let p = 2_000_000;
+        let r = run(|d| d.late_wakes.push((30, 10 * p + p / 5)), 100, false);
+        let s = r.summary;
+        assert_eq!(s.stop_reason, Some(StopReason::CyclesDone { cycles: 100 }));
+        assert_eq!((s.deadline_misses, s.counters.skipped_max), (10, 10));
+        assert_eq!(s.frames_sent, 5 * s.cycles_run, "nothing doubled");
+    }
+
+    #[test]
+    fn an_overrun_beyond_the_limit_quick_stops_in_the_first_cycle_after_it() {
+        let p = 2_000_000;
+        let r = run(|d| d.late_wakes.push((30, 11 * p + p / 5)), 1_000, false);
+        let s = r.summary;
+        assert_eq!(
+            s.stop_reason,
+            Some(StopReason::Overrun {
+                skipped: 11,
+                limit: 10
+            })
+        );
+        assert_eq!(s.final_phase, Phase::Done);
+        // SYNC 30 went out in cycle 30 with 0x0F; cycle 31 (tick 42) is all quick stop.
+        assert_eq!(controlwords_of_cycle(&r.sent, 30), [0x0F; 4]);
+        assert_eq!(controlwords_of_cycle(&r.sent, 31), [0x02; 4]);
+        assert_eq!(r.samples[31].tick, 42);
+        assert_eq!(r.samples[31].deadline_misses, 11);
+        assert_eq!(s.frames_sent, 5 * s.cycles_run, "nothing doubled");
+    }
+
+    #[test]
+    fn enabling_brings_the_drives_back_from_any_state_a_dead_executor_left() {
+        use Cia402State::*;
+        let r = run(
+            |d| d.state = [OperationEnabled, QuickStopActive, SwitchOnDisabled, Fault],
+            20,
+            false,
+        );
+        assert_eq!(
+            r.summary.stop_reason,
+            Some(StopReason::CyclesDone { cycles: 20 })
+        );
+        assert_eq!(r.summary.running_ticks, 20);
+        // The first cycle knows no state yet and sends 0x00 (Disable Voltage), which takes a
+        // drive found in Operation Enabled or Quick Stop Active to Switch On Disabled; from
+        // there the sequence runs with the target at the position actual. Fault: the reset
+        // edge 0x00 -> 0x80 first.
+        let cws = |j: usize| {
+            let mut v: Vec<u16> = r
+                .sent
+                .chunks(5)
+                .filter_map(|c| match decode_frame(&c[j]) {
+                    Ok(CanMessage::Rpdo1(_, p)) => Some(p.controlword),
+                    _ => None,
+                })
+                .collect();
+            v.dedup();
+            v
+        };
+        assert_eq!(cws(0)[..4], [0x00, 0x06, 0x07, 0x0F]);
+        assert_eq!(cws(1)[..4], [0x00, 0x06, 0x07, 0x0F]);
+        assert_eq!(cws(2)[..4], [0x00, 0x06, 0x07, 0x0F]);
+        assert_eq!(cws(3)[..5], [0x00, 0x80, 0x06, 0x07, 0x0F]);
     }
 
     #[test]

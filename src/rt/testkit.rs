@@ -49,6 +49,10 @@ pub(crate) struct FakeDrives<'c> {
     /// After SYNC number `.0`, the executor's next wake-up comes `.1` ns late.
     pub late_wakes: Vec<(u64, u64)>,
     pub syncs: u64,
+    /// Sends number `.0 .. .1` (0-based, every frame counts) fail with this errno (ENOBUFS
+    /// as `TxQueueFull`, like the socket): a downed link or a full transmit queue.
+    pub fail_sends: Vec<(u64, u64, i32)>,
+    pub sends: u64,
     /// SDO writes received, per drive, in order.
     pub sdo_writes: [Vec<SdoExpedited>; CELL_DRIVES],
 }
@@ -75,6 +79,8 @@ impl<'c> FakeDrives<'c> {
             slow_syncs: Vec::new(),
             late_wakes: Vec::new(),
             syncs: 0,
+            fail_sends: Vec::new(),
+            sends: 0,
             sdo_writes: Default::default(),
         }
     }
@@ -191,6 +197,15 @@ impl<'c> FakeDrives<'c> {
 
 impl CanPort for FakeDrives<'_> {
     fn send(&mut self, frame: &CanFrame) -> Result<(), CanIoError> {
+        let n = self.sends;
+        self.sends += 1;
+        if let Some(&(_, _, errno)) = self.fail_sends.iter().find(|f| (f.0..f.1).contains(&n)) {
+            return Err(if errno == libc::ENOBUFS {
+                CanIoError::TxQueueFull
+            } else {
+                CanIoError::Os(errno)
+            });
+        }
         self.sent.push(*frame);
         match decode_frame(frame) {
             Ok(CanMessage::Sync) => self.on_sync(),
