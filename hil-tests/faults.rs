@@ -916,6 +916,13 @@ fn an_overrun_beyond_the_limit_quick_stops_all_drives_in_the_first_cycle_after_i
     assert_eq!(k, gap, "the first tick after the overrun quick-stops");
 }
 
+/// Where the second executor's start-up begins: the first NMT after the first SYNC (the killed
+/// one sent no shutdown NMT).
+fn restart_index(dump: &[Dumped]) -> Option<usize> {
+    let sync0 = dump.iter().position(|f| f.1 == 0x080)?;
+    Some(sync0 + dump[sync0..].iter().position(|f| f.1 == 0x000)?)
+}
+
 // --- 7. the executor killed and restarted --------------------------------------------------------
 
 #[test]
@@ -925,9 +932,7 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
     let dir = TempDir::new("restart");
     let cell = cell_toml(&dir.0, &[]);
     let a = wave(0xA, START, 0.25, 20);
-    let b = wave(0xB, START, 0.1, 16);
     let pa = write_table(&dir.0, "a", &a);
-    let pb = write_table(&dir.0, "b", &b);
     let dump = Candump::start(&dir.0);
     let sim = DriveSim::start(&cell, &pa, &[]);
     let first = spawn_executor(&cell, &pa, None, &[]);
@@ -935,8 +940,43 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
     signal(&first, "-KILL");
     let first = finish(first);
     assert!(!first.ok, "killed");
-    // The drives were left in Operation Enabled, streaming; now a new executor.
-    let second = spawn_executor(&cell, &pa, Some(150), &[]);
+    // The drives were left in Operation Enabled somewhere in table a's swing. The new executor
+    // holds where they are; a table that starts there must be accepted through its (new)
+    // iceoryx2 table service.
+    let log = dir.0.join("second.stderr");
+    let second = Command::new(pmc())
+        .args(["executor", "--cell"])
+        .arg(&cell)
+        .args(["--robot", "rt-config/pmc.toml", "--iface", IFACE, "--cycles", "150"])
+        .current_dir(manifest())
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .unwrap();
+    // The hold: each drive's position actual in its first TPDO in Operation Enabled (0x1237)
+    // after the second executor's start-up (the SDO read of 0x6064 may predate the drive's
+    // last servo step), read from the wire.
+    let t0 = Instant::now();
+    let counts: [i64; 4] = loop {
+        let d = parse_candump(&dump.path);
+        let found = restart_index(&d).map(|r| {
+            (0..4).filter_map(move |j| {
+                d[r..]
+                    .iter()
+                    .find(|f| f.1 == 0x181 + j && f.2.len() == 8 && f.2[..2] == [0x37, 0x12])
+                    .map(|f| i64::from(i32::from_le_bytes([f.2[2], f.2[3], f.2[4], f.2[5]])))
+            })
+            .collect::<Vec<i64>>()
+        });
+        if let Some(c) = found.filter(|c| c.len() == 4) {
+            break [c[0], c[1], c[2], c[3]];
+        }
+        assert!(t0.elapsed() < Duration::from_secs(20), "the drives were not enabled again");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let here: [f64; 4] =
+        std::array::from_fn(|j| counts[j] as f64 * std::f64::consts::TAU / 131_072.0);
+    let pb = write_table(&dir.0, "b", &wave(0xB, here, 0.1, 16));
     let publish = |p: &Path| {
         let out = Command::new(pmc())
             .args(["publish", "--cell"])
@@ -956,13 +996,19 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
     };
     let t0 = Instant::now();
     let (ok, text) = loop {
-        std::thread::sleep(Duration::from_millis(300));
         let r = publish(&pb);
         if r.0 || !r.1.contains("no executor") || t0.elapsed() > Duration::from_secs(10) {
             break r;
         }
+        std::thread::sleep(Duration::from_millis(100));
     };
-    let second = finish(second);
+    let out = second.wait_with_output().unwrap();
+    let second = Run {
+        ok: out.status.success(),
+        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+        stderr: std::fs::read_to_string(&log).unwrap(),
+    };
+    eprintln!("--- second executor ({})\n{}{}", out.status, second.stdout, second.stderr);
     drop(sim);
     let dump = dump.finish();
     assert!(ok, "the restarted executor's table service takes a table: {text}");
@@ -974,17 +1020,10 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         second.stderr
     );
     assert!(second.stdout.contains("150 in Operation Enabled"), "{}", second.stdout);
-    assert!(second.stdout.contains("2 switched in"), "{}", second.stdout);
+    assert!(second.stdout.contains("1 switched in"), "{}", second.stdout);
     // On the wire: the drives' state when the second executor's loop began (its first TPDOs
     // after its first SYNC), and that it enabled them again.
-    // The second executor's start-up begins with the first NMT after the first SYNC (the killed
-    // one sent no shutdown NMT).
-    let sync0 = dump.iter().position(|f| f.1 == 0x080).unwrap();
-    let restart = sync0
-        + dump[sync0..]
-            .iter()
-            .position(|f| f.1 == 0x000)
-            .expect("the second executor's NMT");
+    let restart = restart_index(&dump).expect("the second executor's NMT");
     let first_of_second = restart
         + dump[restart..]
             .iter()
