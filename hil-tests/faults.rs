@@ -148,7 +148,11 @@ fn parse_candump(path: &Path) -> Vec<Dumped> {
         .filter_map(|l| {
             // "(1700000000.123456) vcan0 201#0F00000001000F01"
             let mut it = l.split_whitespace();
-            let ts = it.next()?.trim_matches(|c| c == '(' || c == ')').parse().ok()?;
+            let ts = it
+                .next()?
+                .trim_matches(|c| c == '(' || c == ')')
+                .parse()
+                .ok()?;
             let (id, data) = it.nth(1)?.split_once('#')?;
             let bytes = (0..data.len() / 2)
                 .map(|i| u8::from_str_radix(&data[2 * i..2 * i + 2], 16).unwrap())
@@ -359,10 +363,7 @@ fn finish(child: Child) -> Run {
         stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
         stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
     };
-    eprintln!(
-        "--- executor ({})\n{}{}",
-        out.status, r.stdout, r.stderr
-    );
+    eprintln!("--- executor ({})\n{}{}", out.status, r.stdout, r.stderr);
     r
 }
 
@@ -469,10 +470,12 @@ impl Peer {
 
     fn run(mut self, stop: &AtomicBool, syncs: &AtomicU64) {
         for j in 0..4 {
-            self.send(&Heartbeat {
-                state: NmtState::BootUp,
-            }
-            .encode(node(j as u8 + 1)));
+            self.send(
+                &Heartbeat {
+                    state: NmtState::BootUp,
+                }
+                .encode(node(j as u8 + 1)),
+            );
         }
         let mut last_hb = Instant::now();
         while !stop.load(Ordering::Relaxed) {
@@ -695,10 +698,16 @@ fn a_drive_leaving_operation_enabled_quick_stops_all_drives_in_the_next_cycle() 
         .iter()
         .rposition(|f| f.1 == 0x182)
         .expect("an earlier TPDO of node 2");
-    assert_eq!(dump[before].2[..2], [0x37, 0x12], "it was Operation Enabled");
+    assert_eq!(
+        dump[before].2[..2],
+        [0x37, 0x12],
+        "it was Operation Enabled"
+    );
     let k = first_quick_stop(&ticks, left);
     let n = syncs_between(&dump, left, &ticks, k);
-    eprintln!("MEASURED left-operation-enabled: {n} SYNCs between node 2's TPDO and the quick stop");
+    eprintln!(
+        "MEASURED left-operation-enabled: {n} SYNCs between node 2's TPDO and the quick stop"
+    );
     assert_eq!(n, 0, "the quick stop is the next tick's frames");
     check_orderly_stop(&dump, &ticks, k);
 }
@@ -754,7 +763,11 @@ fn a_link_down_for_a_moment_is_counted_and_the_executor_carries_on() {
         sh("ip link set vcan0 down; sleep 0.1; ip link set vcan0 up");
     });
     assert!(run.ok, "the link came back in time: carry on");
-    assert!(run.stdout.contains("stopped: --cycles 300 done"), "{}", run.stdout);
+    assert!(
+        run.stdout.contains("stopped: --cycles 300 done"),
+        "{}",
+        run.stdout
+    );
     let failed = summary_number(&run.stdout, "tx failed", "");
     let run_max = summary_number(&run.stdout, "tx failed", "at most");
     eprintln!("MEASURED down-up: {failed} cycles with frames not sent, {run_max} in a row");
@@ -804,7 +817,8 @@ fn a_link_down_for_good_ends_the_executor_with_can_down_after_tx_fail_limit_cycl
 
 /// A `plug` qdisc on vcan0 that holds 160 bytes (10 frames) and releases nothing: the kernel
 /// answers every further write with ENOBUFS (the CAN raw socket's answer to a full queue).
-const PLUG: &str = "tc qdisc add dev vcan0 root plug limit 160 && tc qdisc change dev vcan0 root plug block";
+const PLUG: &str =
+    "tc qdisc add dev vcan0 root plug limit 160 && tc qdisc change dev vcan0 root plug block";
 
 #[test]
 #[ignore = "needs a CAN bus"]
@@ -823,7 +837,11 @@ fn a_full_transmit_queue_for_a_moment_is_counted_and_the_executor_carries_on() {
     let run_max = summary_number(&run.stdout, "tx failed", "at most");
     eprintln!("MEASURED enobufs-brief: {failed} cycles not all queued, {run_max} in a row");
     assert!(failed >= 1 && run_max < 60);
-    assert!(run.stdout.contains("stopped: --cycles 300 done"), "{}", run.stdout);
+    assert!(
+        run.stdout.contains("stopped: --cycles 300 done"),
+        "{}",
+        run.stdout
+    );
 }
 
 #[test]
@@ -880,7 +898,10 @@ fn a_short_overrun_is_counted_skips_ticks_and_doubles_nothing() {
     let ticks = wire_ticks(&dump);
     let cycles_run = summary_number(&run.stdout, "ticks", "(");
     assert_eq!(ticks.len() as u64, cycles_run);
-    assert_eq!(summary_number(&run.stdout, "frames sent", ""), 5 * cycles_run);
+    assert_eq!(
+        summary_number(&run.stdout, "frames sent", ""),
+        5 * cycles_run
+    );
 }
 
 #[test]
@@ -901,7 +922,10 @@ fn an_overrun_beyond_the_limit_quick_stops_all_drives_in_the_first_cycle_after_i
     assert!(!run.ok);
     let skipped = number_after(&run.stderr, "stopped on a fault: overrun:");
     eprintln!("MEASURED overrun-long: {skipped} deadlines skipped at once (limit 20)");
-    assert!(skipped >= 49 && skipped > 20, "stopped for 500 ms = 50 periods: {skipped}");
+    assert!(
+        skipped >= 49, // beyond the limit of 20
+        "stopped for 500 ms = 50 periods: {skipped}"
+    );
     // On the wire: the longest pause between two SYNCs is the overrun; the tick right after it
     // is the quick stop of every drive, every streaming tick before it 0x0F.
     let ticks = wire_ticks(&dump);
@@ -912,7 +936,10 @@ fn an_overrun_beyond_the_limit_quick_stops_all_drives_in_the_first_cycle_after_i
         })
         .unwrap();
     let k = first_quick_stop(&ticks, ticks[gap - 1].sync_at);
-    eprintln!("MEASURED overrun-long: quick stop {} ticks after the gap", k - gap);
+    eprintln!(
+        "MEASURED overrun-long: quick stop {} ticks after the gap",
+        k - gap
+    );
     assert_eq!(k, gap, "the first tick after the overrun quick-stops");
 }
 
@@ -947,7 +974,14 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
     let second = Command::new(pmc())
         .args(["executor", "--cell"])
         .arg(&cell)
-        .args(["--robot", "rt-config/pmc.toml", "--iface", IFACE, "--cycles", "150"])
+        .args([
+            "--robot",
+            "rt-config/pmc.toml",
+            "--iface",
+            IFACE,
+            "--cycles",
+            "150",
+        ])
         .current_dir(manifest())
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -960,18 +994,22 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
     let counts: [i64; 4] = loop {
         let d = parse_candump(&dump.path);
         let found = restart_index(&d).map(|r| {
-            (0..4).filter_map(move |j| {
-                d[r..]
-                    .iter()
-                    .find(|f| f.1 == 0x181 + j && f.2.len() == 8 && f.2[..2] == [0x37, 0x12])
-                    .map(|f| i64::from(i32::from_le_bytes([f.2[2], f.2[3], f.2[4], f.2[5]])))
-            })
-            .collect::<Vec<i64>>()
+            (0..4)
+                .filter_map(move |j| {
+                    d[r..]
+                        .iter()
+                        .find(|f| f.1 == 0x181 + j && f.2.len() == 8 && f.2[..2] == [0x37, 0x12])
+                        .map(|f| i64::from(i32::from_le_bytes([f.2[2], f.2[3], f.2[4], f.2[5]])))
+                })
+                .collect::<Vec<i64>>()
         });
         if let Some(c) = found.filter(|c| c.len() == 4) {
             break [c[0], c[1], c[2], c[3]];
         }
-        assert!(t0.elapsed() < Duration::from_secs(20), "the drives were not enabled again");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the drives were not enabled again"
+        );
         std::thread::sleep(Duration::from_millis(20));
     };
     let here: [f64; 4] =
@@ -1008,10 +1046,16 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
         stderr: std::fs::read_to_string(&log).unwrap(),
     };
-    eprintln!("--- second executor ({})\n{}{}", out.status, second.stdout, second.stderr);
+    eprintln!(
+        "--- second executor ({})\n{}{}",
+        out.status, second.stdout, second.stderr
+    );
     drop(sim);
     let dump = dump.finish();
-    assert!(ok, "the restarted executor's table service takes a table: {text}");
+    assert!(
+        ok,
+        "the restarted executor's table service takes a table: {text}"
+    );
     assert!(text.contains("accepted by the executor"), "{text}");
     assert!(second.ok, "{}", second.stderr);
     assert!(
@@ -1019,16 +1063,16 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         "the dead executor's node is cleaned: {}",
         second.stderr
     );
-    assert!(second.stdout.contains("150 in Operation Enabled"), "{}", second.stdout);
+    assert!(
+        second.stdout.contains("150 in Operation Enabled"),
+        "{}",
+        second.stdout
+    );
     assert!(second.stdout.contains("1 switched in"), "{}", second.stdout);
     // On the wire: the drives' state when the second executor's loop began (its first TPDOs
     // after its first SYNC), and that it enabled them again.
     let restart = restart_index(&dump).expect("the second executor's NMT");
-    let first_of_second = restart
-        + dump[restart..]
-            .iter()
-            .position(|f| f.1 == 0x080)
-            .unwrap();
+    let first_of_second = restart + dump[restart..].iter().position(|f| f.1 == 0x080).unwrap();
     let states: Vec<u16> = (0x181..=0x184)
         .map(|id| {
             let f = dump[first_of_second..]
@@ -1039,9 +1083,14 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         })
         .collect();
     eprintln!("MEASURED restart: statuswords at the second executor's first SYNC {states:04X?}");
-    let ticks = wire_ticks(&dump[restart..]);
+    // Per drive, its RPDO1s after the restart (not whole ticks: this test is about the
+    // sequence, and a capture under load may lose a frame).
     for j in 0..4 {
-        let mut cws: Vec<u16> = ticks.iter().map(|t| t.cw[j]).collect();
+        let mut cws: Vec<u16> = dump[restart..]
+            .iter()
+            .filter(|f| f.1 == 0x201 + j as u16 && f.2.len() == 8)
+            .map(|f| u16::from_le_bytes([f.2[0], f.2[1]]))
+            .collect();
         cws.dedup();
         assert!(
             cws.windows(3).any(|w| w == [0x06, 0x07, 0x0F]),

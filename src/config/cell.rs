@@ -276,7 +276,12 @@ impl CellConfig {
             mlockall: r.mlockall,
             missed_tpdo_limit: ck.int("rt.missed-tpdo-limit", r.missed_tpdo_limit, 1, 1000)?,
             tx_fail_limit: ck.int("rt.tx-fail-limit", r.tx_fail_limit, 1, 1000)?,
-            skipped_cycle_limit: ck.int("rt.skipped-cycle-limit", r.skipped_cycle_limit, 1, 1000)?,
+            skipped_cycle_limit: ck.int(
+                "rt.skipped-cycle-limit",
+                r.skipped_cycle_limit,
+                1,
+                1000,
+            )?,
         };
         if u64::from(heartbeat.consumer_timeout_ms) * 1000 <= u64::from(rt.period_us) {
             return Err(ck.fail(

@@ -15,7 +15,7 @@ use crate::can::{CanFrame, CanIoError, encode_sync};
 use crate::config::CellRt;
 
 use super::clock::Clock;
-use super::cycle::{TX_FRAMES, CycleCounters, CycleInput, CycleState, Phase, StopReason, TxReport};
+use super::cycle::{CycleCounters, CycleInput, CycleState, Phase, StopReason, TX_FRAMES, TxReport};
 use super::deadline::DeadlineTimer;
 use super::os::{self, OsError};
 use super::port::CanPort;
@@ -466,10 +466,17 @@ mod tests {
     #[test]
     fn a_link_down_for_fewer_than_the_limit_is_counted_and_the_loop_carries_on() {
         // Cycles 20, 21, 22 (sends 100..115): every write fails with ENETDOWN.
-        let r = run(|d| d.fail_sends.push((100, 115, libc::ENETDOWN)), 100, false);
+        let r = run(
+            |d| d.fail_sends.push((100, 115, libc::ENETDOWN)),
+            100,
+            false,
+        );
         let s = r.summary;
         assert_eq!(s.stop_reason, Some(StopReason::CyclesDone { cycles: 100 }));
-        assert_eq!((s.counters.tx_failed_ticks, s.counters.tx_fail_run_max), (3, 3));
+        assert_eq!(
+            (s.counters.tx_failed_ticks, s.counters.tx_fail_run_max),
+            (3, 3)
+        );
         assert_eq!(s.can_errors, 15);
         assert_eq!(s.frames_sent, 5 * s.cycles_run - 15);
         // No SYNC went out in those cycles, so no TPDO was due: missed-tpdo-limit (3) is not
@@ -479,7 +486,11 @@ mod tests {
 
     #[test]
     fn a_link_down_for_good_ends_the_loop_after_tx_fail_limit_cycles_with_can_down() {
-        let r = run(|d| d.fail_sends.push((100, u64::MAX, libc::ENETDOWN)), 1_000, false);
+        let r = run(
+            |d| d.fail_sends.push((100, u64::MAX, libc::ENETDOWN)),
+            1_000,
+            false,
+        );
         let s = r.summary;
         assert_eq!(
             s.stop_reason,
@@ -492,7 +503,11 @@ mod tests {
         // Cycles 0..20 went out, 20..30 failed; the 10th failing cycle is the last.
         assert_eq!((s.cycles_run, s.counters.tx_failed_ticks), (30, 10));
         assert_eq!(s.frames_sent, 100);
-        assert_eq!(r.samples.len() as u64, s.cycles_run, "every tick's sample kept");
+        assert_eq!(
+            r.samples.len() as u64,
+            s.cycles_run,
+            "every tick's sample kept"
+        );
         let last = r.samples.last().unwrap();
         let want = crate::rt::FLAG_DONE | crate::rt::FLAG_FAULT;
         assert_eq!(last.flags & want, want);
