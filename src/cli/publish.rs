@@ -1,10 +1,13 @@
 //! `pmc publish`: hand a `.pmct` table to the running executor over iceoryx2 (docs/ipc.md).
 
+use std::io::Write;
 use std::path::PathBuf;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use crate::config::{CellConfig, PmcConfig};
-use crate::ipc::{cell_name, publish_table, table_service_name, validate_for_cell};
+use crate::ipc::{
+    PublishStep, cell_name, publish_table_with_progress, table_service_name, validate_for_cell,
+};
 use crate::table::{LookupTable, read_file};
 
 /// Arguments of `pmc publish`.
@@ -25,23 +28,58 @@ pub struct PublishArgs {
     /// three of its cycles), so the default covers cycles down to 0.3 Hz.
     #[arg(long, value_name = "MS", default_value_t = PUBLISH_TIMEOUT_MS)]
     pub timeout_ms: u64,
+    /// Print each step of the hand-off on stderr as it is passed, with the time since start
+    /// (`publish: +12.345 ms sent request 0x...`), so that an interrupted publish shows how far
+    /// it got (docs/ipc.md, "Protocol").
+    #[arg(long)]
+    pub progress: bool,
 }
 
 /// Validates the table locally, publishes it and prints the executor's answer. Exit status 0
 /// only if the executor accepted it.
 pub(super) fn run(args: &PublishArgs) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let progress = args.progress.then_some(started);
+    step(progress, "started");
     let table = read_file(&args.file)?;
     let cell = CellConfig::load(&args.cell)?;
     let robot = PmcConfig::load(&args.robot)?.robot;
     let source = args.file.display().to_string();
-    publish_and_report(
+    step(progress, "read and decoded the table and the configuration");
+    publish_and_report_with(
         &table,
         &source,
         &args.cell,
         &cell,
         robot.model_hash(),
         args.timeout_ms,
+        progress,
     )
+}
+
+/// With `--progress`: one line on stderr, flushed at once.
+fn step(progress: Option<Instant>, what: &str) {
+    if let Some(t0) = progress {
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let mut err = std::io::stderr().lock();
+        let _ = writeln!(err, "publish: +{ms:.3} ms {what}");
+        let _ = err.flush();
+    }
+}
+
+fn step_text(s: PublishStep) -> String {
+    match s {
+        PublishStep::NodeReady { cleanup } => format!(
+            "node ready ({} dead nodes cleaned, {} failed)",
+            cleanup.removed, cleanup.failed
+        ),
+        PublishStep::ServiceOpened => "service opened, the executor's server is there".into(),
+        PublishStep::RequestWritten { bytes } => {
+            format!("request written to shared memory ({bytes} bytes), not sent")
+        }
+        PublishStep::Sent { request_id } => format!("sent request {request_id:#x}"),
+        PublishStep::Replied { request_id } => format!("reply to request {request_id:#x}"),
+    }
 }
 
 /// Default wait for the executor's answer (ms).
@@ -57,6 +95,18 @@ pub(super) fn publish_and_report(
     model_hash: u64,
     timeout_ms: u64,
 ) -> anyhow::Result<()> {
+    publish_and_report_with(table, source, cell_path, cell, model_hash, timeout_ms, None)
+}
+
+fn publish_and_report_with(
+    table: &LookupTable,
+    source: &str,
+    cell_path: &std::path::Path,
+    cell: &CellConfig,
+    model_hash: u64,
+    timeout_ms: u64,
+    progress: Option<Instant>,
+) -> anyhow::Result<()> {
     let file = source;
     let args_cell = cell_path.display();
     validate_for_cell(table, cell, model_hash).map_err(|reason| {
@@ -64,7 +114,9 @@ pub(super) fn publish_and_report(
     })?;
     let name = cell_name(cell);
     let service = table_service_name(name)?;
-    let reply = publish_table(name, table, Duration::from_millis(timeout_ms))?;
+    let timeout = Duration::from_millis(timeout_ms);
+    let reply =
+        publish_table_with_progress(name, table, timeout, |s| step(progress, &step_text(s)))?;
     let id = table.header().table_id;
     if reply.is_accepted() {
         println!("{service}: table {id:#018x} from {file} accepted by the executor");

@@ -19,15 +19,17 @@ mod telemetry_service;
 mod validate;
 
 pub use node::{
-    CELL_NAME_MAX_LEN, CellNameError, IPC_SERVICE_PREFIX, IpcCleanup, NodeOpenError, cell_name,
-    check_cell_name, table_service_name, telemetry_service_name,
+    CELL_NAME_MAX_LEN, CellNameError, IPC_SERVICE_PREFIX, IpcAccessError, IpcCleanup,
+    NodeOpenError, UserId, cell_name, check_cell_name, ipc_root_dir, table_service_name,
+    telemetry_service_name,
 };
 pub use table::{
     LimitSide, TABLE_IPC_SCHEMA_VERSION, TABLE_REASON_LEN, TableRejectCode, TableRejectReason,
     TableReply, TableRequestHeader,
 };
 pub use table_service::{
-    TablePublishError, TableReplyError, TableServer, TableServerOpenError, publish_table,
+    PublishStep, TablePublishError, TableReplyError, TableServer, TableServerOpenError,
+    publish_table, publish_table_with_progress,
 };
 pub use telemetry::{TELEMETRY_SCHEMA_VERSION, TelemetrySample};
 pub use telemetry_service::{

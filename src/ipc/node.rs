@@ -81,14 +81,179 @@ pub struct IpcCleanup {
     pub failed: u64,
 }
 
+/// A user, as messages name it: `user pmc (uid 1000)`, or `uid 1000` without a name.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct UserId {
+    /// The numeric user id.
+    pub uid: u32,
+    /// The name from the user database, if it has one.
+    pub name: Option<String>,
+}
+
+impl UserId {
+    fn of(uid: u32) -> Self {
+        Self {
+            uid,
+            name: user_name(uid),
+        }
+    }
+}
+
+impl std::fmt::Display for UserId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match &self.name {
+            Some(name) => write!(f, "user {name} (uid {})", self.uid),
+            None => write!(f, "uid {}", self.uid),
+        }
+    }
+}
+
+/// Why this process may not use the iceoryx2 services of the host's cells (docs/ipc.md,
+/// "Permissions"): the cell's user is the owner of the iceoryx2 root directory.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum IpcAccessError {
+    /// The directory belongs to another user: this process is not the cell's user.
+    #[error(
+        "permission denied: the iceoryx2 directory {dir} belongs to {owner}, the cell's user, \
+         and this process runs as {me}; only the cell's user may publish tables or connect to \
+         the executor (docs/ipc.md, Permissions)"
+    )]
+    NotCellUser {
+        /// The iceoryx2 root directory.
+        dir: String,
+        /// Its owner.
+        owner: UserId,
+        /// This process's effective user.
+        me: UserId,
+    },
+    /// Group or others may write the directory, so another user could replace the services'
+    /// files: nothing in it can be trusted.
+    #[error(
+        "refused: the iceoryx2 directory {dir} (owner {owner}, mode {mode:04o}) is writable by \
+         users other than its owner, who could replace the cell's services; remove it with no \
+         pmc process running and start the executor again (docs/ipc.md, Permissions)"
+    )]
+    WritableByOthers {
+        /// The iceoryx2 root directory.
+        dir: String,
+        /// Its owner.
+        owner: UserId,
+        /// Its permission bits.
+        mode: u32,
+    },
+    /// The directory exists but is no directory, or cannot be inspected.
+    #[error("cannot use the iceoryx2 directory {dir}: {reason}")]
+    Inspect {
+        /// The iceoryx2 root directory.
+        dir: String,
+        /// What went wrong.
+        reason: String,
+    },
+}
+
+/// What [`ipc_dir_verdict`] decides about the iceoryx2 root directory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum DirVerdict {
+    /// Owned by this process's user and writable by nobody else.
+    Ours,
+    /// Owned by another user.
+    OtherOwner,
+    /// Owned by us, but group or others may write it.
+    WritableByOthers,
+}
+
+/// The rule, pure: the directory must belong to this process's effective user (root included:
+/// root is no exception, a directory another user made is not the cell's) and must not be
+/// writable by group or others.
+fn ipc_dir_verdict(owner_uid: u32, mode: u32, euid: u32) -> DirVerdict {
+    if owner_uid != euid {
+        DirVerdict::OtherOwner
+    } else if mode & 0o022 != 0 {
+        DirVerdict::WritableByOthers
+    } else {
+        DirVerdict::Ours
+    }
+}
+
+/// This process's effective user id.
+fn effective_uid() -> u32 {
+    // SAFETY: geteuid takes no arguments, cannot fail and touches no memory of ours.
+    unsafe { libc::geteuid() }
+}
+
+/// The user database's name for `uid` (`getpwuid_r`), if any.
+fn user_name(uid: u32) -> Option<String> {
+    let mut buf = vec![0 as libc::c_char; 4096];
+    // SAFETY: all-zero is a valid `passwd` (null pointers, zero ids); getpwuid_r fills it.
+    let mut pwd: libc::passwd = unsafe { std::mem::zeroed() };
+    let mut result: *mut libc::passwd = std::ptr::null_mut();
+    // SAFETY: every pointer is to a live local of the stated size; the strings getpwuid_r
+    // writes live in `buf`, which outlives the reads below.
+    let rc = unsafe { libc::getpwuid_r(uid, &mut pwd, buf.as_mut_ptr(), buf.len(), &mut result) };
+    if rc != 0 || result.is_null() || pwd.pw_name.is_null() {
+        return None;
+    }
+    // SAFETY: on success pw_name points to a NUL-terminated string inside `buf`.
+    let name = unsafe { std::ffi::CStr::from_ptr(pwd.pw_name) };
+    Some(name.to_string_lossy().into_owned())
+}
+
+/// Checks the iceoryx2 root directory `dir` against [`ipc_dir_verdict`]; a missing directory
+/// passes (iceoryx2 creates it, `0750`, for this user; [`open_node`] checks again after).
+fn check_ipc_dir(dir: &str) -> Result<(), IpcAccessError> {
+    use std::os::unix::fs::MetadataExt;
+    let meta = match std::fs::symlink_metadata(dir) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(e) => {
+            return Err(IpcAccessError::Inspect {
+                dir: dir.to_string(),
+                reason: e.to_string(),
+            });
+        }
+    };
+    if !meta.file_type().is_dir() {
+        return Err(IpcAccessError::Inspect {
+            dir: dir.to_string(),
+            reason: "it is not a directory (a symbolic link or a file)".to_string(),
+        });
+    }
+    let euid = effective_uid();
+    let mode = meta.mode() & 0o7777;
+    match ipc_dir_verdict(meta.uid(), mode, euid) {
+        DirVerdict::Ours => Ok(()),
+        DirVerdict::OtherOwner => Err(IpcAccessError::NotCellUser {
+            dir: dir.to_string(),
+            owner: UserId::of(meta.uid()),
+            me: UserId::of(euid),
+        }),
+        DirVerdict::WritableByOthers => Err(IpcAccessError::WritableByOthers {
+            dir: dir.to_string(),
+            owner: UserId::of(meta.uid()),
+            mode,
+        }),
+    }
+}
+
 /// Failure to create the iceoryx2 node of a pmc process.
 #[derive(Debug, Clone, thiserror::Error)]
-#[error("cannot create the iceoryx2 node {name:?} (is /dev/shm writable?): {reason:?}")]
-pub struct NodeOpenError {
-    /// The node's name.
-    pub name: &'static str,
-    /// iceoryx2's reason.
-    pub reason: NodeCreationFailure,
+pub enum NodeOpenError {
+    /// This process may not use the cell's services (docs/ipc.md, "Permissions").
+    #[error("cannot create the iceoryx2 node {name:?}: {reason}")]
+    Access {
+        /// The node's name.
+        name: &'static str,
+        /// Why not.
+        reason: IpcAccessError,
+    },
+    /// iceoryx2 could not create the node.
+    #[error("cannot create the iceoryx2 node {name:?} (is /dev/shm writable?): {reason:?}")]
+    Create {
+        /// The node's name.
+        name: &'static str,
+        /// iceoryx2's reason.
+        reason: NodeCreationFailure,
+    },
 }
 
 /// The iceoryx2 configuration of every pmc process: the built-in defaults (root `/tmp/iceoryx2/`,
@@ -103,18 +268,34 @@ fn ipc_config() -> Config {
     config
 }
 
+/// The iceoryx2 root directory of every pmc process (`/tmp/iceoryx2/`): its owner is the
+/// cell's user (docs/ipc.md, "Permissions").
+pub fn ipc_root_dir() -> String {
+    ipc_config().global.root_path().to_string()
+}
+
 /// Creates a node named `name` and removes the stale resources of dead nodes.
+///
+/// Refuses ([`NodeOpenError::Access`]) unless the iceoryx2 root directory belongs to this
+/// process's user and nobody else may write it, checked before the node is created (for the
+/// reason: iceoryx2 itself only reports an internal error when another user's directory denies
+/// it) and again after (iceoryx2 creates a missing directory; it must then be ours).
 pub(crate) fn open_node(
     name: &'static str,
 ) -> Result<(Node<PmcService>, IpcCleanup), NodeOpenError> {
-    let fail = |reason| NodeOpenError { name, reason };
+    let config = ipc_config();
+    let dir = config.global.root_path().to_string();
+    let access = |reason| NodeOpenError::Access { name, reason };
+    check_ipc_dir(&dir).map_err(access)?;
+    let fail = |reason| NodeOpenError::Create { name, reason };
     // A `&'static str` of ours; an invalid one is a bug caught by the unit tests.
     let node_name = NodeName::new(name).map_err(|_| fail(NodeCreationFailure::InternalError))?;
     let node = NodeBuilder::new()
         .name(&node_name)
-        .config(&ipc_config())
+        .config(&config)
         .create::<PmcService>()
         .map_err(fail)?;
+    check_ipc_dir(&dir).map_err(access)?;
     let state = node.try_cleanup_dead_nodes();
     let cleanup = IpcCleanup {
         removed: state.cleanups,
@@ -155,6 +336,54 @@ mod tests {
         for name in ["pmc/vcan0/table", "pmc/vcan0/telemetry"] {
             assert!(service_name(name).is_some());
         }
+    }
+
+    #[test]
+    fn the_ipc_directory_must_be_the_processs_users_and_closed_to_others() {
+        assert_eq!(ipc_dir_verdict(1000, 0o750, 1000), DirVerdict::Ours);
+        assert_eq!(ipc_dir_verdict(1000, 0o700, 1000), DirVerdict::Ours);
+        assert_eq!(ipc_dir_verdict(0, 0o750, 0), DirVerdict::Ours);
+        // Another user's directory, whatever its mode; root is no exception.
+        assert_eq!(ipc_dir_verdict(0, 0o750, 1000), DirVerdict::OtherOwner);
+        assert_eq!(ipc_dir_verdict(1000, 0o777, 0), DirVerdict::OtherOwner);
+        assert_eq!(ipc_dir_verdict(999, 0o1777, 1000), DirVerdict::OtherOwner);
+        // Ours, but group or others may write it (and so replace its files).
+        assert_eq!(
+            ipc_dir_verdict(1000, 0o770, 1000),
+            DirVerdict::WritableByOthers
+        );
+        assert_eq!(
+            ipc_dir_verdict(1000, 0o1757, 1000),
+            DirVerdict::WritableByOthers
+        );
+        let e = IpcAccessError::NotCellUser {
+            dir: "/tmp/iceoryx2/".into(),
+            owner: UserId {
+                uid: 0,
+                name: Some("root".into()),
+            },
+            me: UserId {
+                uid: 999,
+                name: None,
+            },
+        };
+        assert_eq!(
+            e.to_string(),
+            "permission denied: the iceoryx2 directory /tmp/iceoryx2/ belongs to user root \
+             (uid 0), the cell's user, and this process runs as uid 999; only the cell's user \
+             may publish tables or connect to the executor (docs/ipc.md, Permissions)"
+        );
+    }
+
+    #[test]
+    fn this_processs_user_has_a_name_and_the_root_directory_is_the_default() {
+        assert_eq!(ipc_root_dir(), "/tmp/iceoryx2/");
+        let me = UserId::of(effective_uid());
+        assert!(me.name.is_some(), "{me}");
+        assert_eq!(
+            UserId::of(u32::MAX - 7).to_string(),
+            format!("uid {}", u32::MAX - 7)
+        );
     }
 
     #[test]

@@ -169,6 +169,35 @@ fn next_request_id() -> u64 {
     (u64::from(std::process::id()) << 32) | u64::from(serial)
 }
 
+/// A step [`publish_table_with_progress`] reports as it passes it, in this order. A planner
+/// killed between two steps has done the earlier ones only: before [`PublishStep::Sent`] the
+/// executor never sees the request; after it the executor holds the whole table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PublishStep {
+    /// The node exists; the resources of dead nodes were removed.
+    NodeReady {
+        /// What the clean-up found.
+        cleanup: IpcCleanup,
+    },
+    /// The service is open and has a server.
+    ServiceOpened,
+    /// The client port holds a request chunk of the table's size, written with the table.
+    RequestWritten {
+        /// Its size in bytes.
+        bytes: usize,
+    },
+    /// The request was sent: from here the executor may take the table.
+    Sent {
+        /// The request's id.
+        request_id: u64,
+    },
+    /// The executor's reply arrived.
+    Replied {
+        /// The request's id.
+        request_id: u64,
+    },
+}
+
 /// Hands `table` to the executor of `cell` and waits up to `timeout` for its answer.
 ///
 /// Encodes the table, opens `pmc/<cell>/table` (it must exist and have a server, or the error
@@ -181,9 +210,20 @@ pub fn publish_table(
     table: &LookupTable,
     timeout: Duration,
 ) -> Result<TableReply, TablePublishError> {
+    publish_table_with_progress(cell, table, timeout, |_| {})
+}
+
+/// [`publish_table`], calling `progress` at each [`PublishStep`] (`pmc publish --progress`).
+pub fn publish_table_with_progress(
+    cell: &str,
+    table: &LookupTable,
+    timeout: Duration,
+    mut progress: impl FnMut(PublishStep),
+) -> Result<TableReply, TablePublishError> {
     let service = table_service_name(cell)?;
     let bytes = encode(table);
-    let (node, _cleanup) = open_node(PLANNER_NODE)?;
+    let (node, cleanup) = open_node(PLANNER_NODE)?;
+    progress(PublishStep::NodeReady { cleanup });
     let no_executor = || TablePublishError::NoExecutor {
         service: service.clone(),
     };
@@ -203,6 +243,7 @@ pub fn publish_table(
     if factory.dynamic_config().number_of_servers() == 0 {
         return Err(no_executor());
     }
+    progress(PublishStep::ServiceOpened);
     let client = factory
         .client_builder()
         .initial_max_slice_len(bytes.len())
@@ -228,17 +269,16 @@ pub fn publish_table(
         sender_pid: std::process::id(),
         request_id,
     };
-    let pending =
-        request
-            .write_from_slice(&bytes)
-            .send()
-            .map_err(|reason| TablePublishError::Send {
-                service: service.clone(),
-                reason,
-            })?;
+    let request = request.write_from_slice(&bytes);
+    progress(PublishStep::RequestWritten { bytes: bytes.len() });
+    let pending = request.send().map_err(|reason| TablePublishError::Send {
+        service: service.clone(),
+        reason,
+    })?;
     if pending.number_of_server_connections() == 0 {
         return Err(no_executor());
     }
+    progress(PublishStep::Sent { request_id });
     let deadline = Instant::now() + timeout;
     let mut next_liveness_check = Instant::now() + LIVENESS_CHECK;
     let receive = || {
@@ -252,6 +292,7 @@ pub fn publish_table(
     };
     loop {
         if let Some(reply) = receive()? {
+            progress(PublishStep::Replied { request_id });
             return check_reply(reply, request_id, &service);
         }
         // A server that drops the request closes the connection; one that dies holding it
@@ -265,6 +306,7 @@ pub fn publish_table(
         if !pending.is_connected() || factory.dynamic_config().number_of_servers() == 0 {
             // The reply may have arrived just before the server closed the request.
             if let Some(reply) = receive()? {
+                progress(PublishStep::Replied { request_id });
                 return check_reply(reply, request_id, &service);
             }
             return Err(TablePublishError::ExecutorGone {
