@@ -271,6 +271,7 @@ struct Seen {
 /// The test's own telemetry subscriber: reads every sample until stopped.
 struct Reference {
     stop: Arc<AtomicBool>,
+    count: Arc<std::sync::atomic::AtomicU64>,
     thread: Option<thread::JoinHandle<(Vec<Seen>, u64)>>,
 }
 
@@ -278,6 +279,8 @@ impl Reference {
     fn start() -> Self {
         let stop = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&stop);
+        let count = Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let counter = Arc::clone(&count);
         let thread = thread::spawn(move || {
             let mut sub = TelemetrySubscriber::open(IFACE).expect("subscribe");
             let mut seen = Vec::new();
@@ -290,6 +293,7 @@ impl Reference {
                         table_cycle: s.table_cycle,
                         deadline_misses: s.deadline_misses,
                     });
+                    counter.fetch_add(1, Ordering::Relaxed);
                 }
                 thread::sleep(Duration::from_millis(1));
             }
@@ -297,8 +301,14 @@ impl Reference {
         });
         Self {
             stop,
+            count,
             thread: Some(thread),
         }
+    }
+
+    /// Samples seen so far.
+    fn count(&self) -> u64 {
+        self.count.load(Ordering::Relaxed)
     }
 
     fn finish(mut self) -> (Vec<Seen>, u64) {
@@ -352,7 +362,9 @@ fn progress(lines: &[String]) -> Vec<(f64, String)> {
 }
 
 fn step_ms(p: &[(f64, String)], prefix: &str) -> Option<f64> {
-    p.iter().find(|(_, w)| w.starts_with(prefix)).map(|(t, _)| *t)
+    p.iter()
+        .find(|(_, w)| w.starts_with(prefix))
+        .map(|(t, _)| *t)
 }
 
 /// Where a SIGKILL landed, from the planner's own progress lines.
@@ -431,7 +443,11 @@ fn check_telemetry_summary(lines: &[String]) -> (u64, u64, u64) {
     assert_eq!(failed, 0, "telemetry publish failures");
     assert_eq!(published, queued, "every queued sample published");
     assert_eq!(queued, ticks[1], "one sample per cycle run");
-    assert_eq!(ticks[0], ticks[1] + misses, "ticks = cycles run + deadline misses");
+    assert_eq!(
+        ticks[0],
+        ticks[1] + misses,
+        "ticks = cycles run + deadline misses"
+    );
     (ticks[0], ticks[1], misses)
 }
 
@@ -449,8 +465,11 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
     let reference = Reference::start();
     // One more uncut publish, with the reference subscribed: the profile of a whole hand-off.
     let spawned = Instant::now();
-    let (status, lines) =
-        Proc::spawn(&mut publish_cmd(&cell, &save(&dir.0, "b1", &wave(0xB01, 0.1)))).finish();
+    let (status, lines) = Proc::spawn(&mut publish_cmd(
+        &cell,
+        &save(&dir.0, "b1", &wave(0xB01, 0.1)),
+    ))
+    .finish();
     let whole = spawned.elapsed();
     assert!(status.success(), "{}", lines.join("\n"));
     let p = progress(&lines);
@@ -478,7 +497,14 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
         let planner = Proc::spawn(&mut publish_cmd(&cell, &path));
         thread::sleep(delay);
         let mut planner = planner;
-        if planner.child.as_mut().unwrap().try_wait().unwrap().is_none() {
+        if planner
+            .child
+            .as_mut()
+            .unwrap()
+            .try_wait()
+            .unwrap()
+            .is_none()
+        {
             planner.signal(libc::SIGKILL);
         }
         let (status, lines) = planner.finish();
@@ -512,17 +538,26 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
     // running table's next cycle boundary, 20 ticks), then the next publish: accepted.
     thread::sleep(Duration::from_millis(1000));
     let last_id = 0xBFF;
-    let (status, lines) =
-        Proc::spawn(&mut publish_cmd(&cell, &save(&dir.0, "last", &wave(last_id, 0.1)))).finish();
+    let (status, lines) = Proc::spawn(&mut publish_cmd(
+        &cell,
+        &save(&dir.0, "last", &wave(last_id, 0.1)),
+    ))
+    .finish();
     let last = lines.join("\n");
     eprintln!("--- the publish after the kills ({status})\n{last}");
     assert!(status.success(), "{last}");
     assert!(last.contains("accepted by the executor"), "{last}");
     // The dead planners' nodes and shared memory are gone: what is left is what was there
     // after the uncut publish, the executor's (the last publish removed its own on exit).
+    // The executor removes its side of a gone planner's connections at its next poll: allow
+    // 2 s (200 periods) for the last one, then compare.
+    let cleaned = Instant::now();
+    while shm_files() != shm_before && cleaned.elapsed() < Duration::from_secs(2) {
+        thread::sleep(Duration::from_millis(10));
+    }
+    let clean_ms = cleaned.elapsed().as_millis();
     let nodes_after = node_dirs();
     let shm_after = shm_files();
-    thread::sleep(Duration::from_millis(300));
     let (seen, receive_errors) = reference.finish();
     let exec_lines = stop_executor(exec);
     eprintln!(
@@ -532,7 +567,37 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
         shm_before.len(),
         shm_after.len()
     );
-    let stale: Vec<String> = nodes_after.difference(&nodes_before).cloned().collect();
+    // A planner killed inside iceoryx2's node creation, before its monitor lock exists, leaves
+    // a node directory holding only `iox2_node.details`: iceoryx2 0.10 cannot tell such a node
+    // dead and never removes it (docs/ipc.md). It holds no port and no shared memory; it is
+    // counted and reported, every other node must be gone.
+    let root = format!("{}nodes", ipc_root_dir());
+    let monitorless = |n: &String| {
+        let files: Vec<String> = std::fs::read_dir(format!("{root}/{n}"))
+            .map(|d| {
+                d.filter_map(|e| e.ok())
+                    .map(|e| e.file_name().to_string_lossy().into_owned())
+                    .collect()
+            })
+            .unwrap_or_default();
+        let monitor = std::path::Path::new(&format!("{root}/iox2_{n}.node_monitor")).exists();
+        !monitor && files == ["iox2_node.details"]
+    };
+    let half_created: Vec<String> = nodes_after
+        .difference(&nodes_before)
+        .filter(|n| monitorless(n))
+        .cloned()
+        .collect();
+    let stale: Vec<String> = nodes_after
+        .difference(&nodes_before)
+        .filter(|n| !monitorless(n))
+        .cloned()
+        .collect();
+    eprintln!(
+        "clean-up: /dev/shm back to the baseline after {clean_ms} ms; {} half-created nodes left by \
+         kills inside node creation",
+        half_created.len()
+    );
     let describe = |n: &String| {
         let root = format!("{}nodes", ipc_root_dir());
         let mut files: Vec<String> = std::fs::read_dir(&root)
@@ -542,9 +607,10 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
             .filter(|f| f.contains(n.as_str()))
             .collect();
         if let Ok(d) = std::fs::read_dir(format!("{root}/{n}")) {
-            files.extend(d.filter_map(|e| e.ok()).map(|e| {
-                format!("{n}/{}", e.file_name().to_string_lossy())
-            }));
+            files.extend(
+                d.filter_map(|e| e.ok())
+                    .map(|e| format!("{n}/{}", e.file_name().to_string_lossy())),
+            );
         }
         let killed: Vec<_> = nodes_seen
             .iter()
@@ -582,8 +648,14 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
             .map(|p| count.get(p).map_or(0, Vec::len))
             .sum()
     };
-    assert!(n(&[Phase::BeforeWrite]) >= 1, "no kill before the request: {count:?}");
-    assert!(n(&[Phase::SentWaiting]) >= 1, "no kill during the request: {count:?}");
+    assert!(
+        n(&[Phase::BeforeWrite]) >= 1,
+        "no kill before the request: {count:?}"
+    );
+    assert!(
+        n(&[Phase::SentWaiting]) >= 1,
+        "no kill during the request: {count:?}"
+    );
     assert!(
         n(&[Phase::Replied, Phase::Ended]) >= 1,
         "no kill after the reply: {count:?}"
@@ -598,7 +670,11 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
         .filter_map(|r| u64::from_str_radix(r.split(')').next()?, 16).ok())
         .collect();
     let switched_set: BTreeSet<u64> = switched.iter().copied().collect();
-    assert_eq!(switched.len(), switched_set.len(), "a table switched in twice");
+    assert_eq!(
+        switched.len(),
+        switched_set.len(),
+        "a table switched in twice"
+    );
     for (id, (_, phase, lines)) in &phases {
         let mentioned = exec_text.contains(&format!("{id:#x}"));
         match phase {
@@ -616,7 +692,10 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
             Phase::WrittenNotSent => {}
         }
     }
-    for l in exec_lines.iter().filter(|l| l.contains("from the planner rejected")) {
+    for l in exec_lines
+        .iter()
+        .filter(|l| l.contains("from the planner rejected"))
+    {
         // Only "busy" may refuse a planner's table here: never a decode (CRC) failure.
         assert!(l.contains("cannot switch tables now"), "{l}");
     }
@@ -633,13 +712,22 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
             s.table_id
         );
     }
-    assert!(seen.windows(2).all(|w| {
-        w[1].table_id != w[0].table_id || w[1].table_cycle >= w[0].table_cycle
-    }));
-    assert_eq!(seen.last().unwrap().table_id, last_id, "the last table runs");
+    assert!(
+        seen.windows(2)
+            .all(|w| { w[1].table_id != w[0].table_id || w[1].table_cycle >= w[0].table_cycle })
+    );
+    assert_eq!(
+        seen.last().unwrap().table_id,
+        last_id,
+        "the last table runs"
+    );
     let (ticks, run, total_misses) = check_telemetry_summary(&exec_lines);
     let tables = numbers(summary(&exec_lines, "tables"));
-    assert_eq!(tables[0] as usize, switched.len(), "summary vs switch lines");
+    assert_eq!(
+        tables[0] as usize,
+        switched.len(),
+        "summary vs switch lines"
+    );
     eprintln!(
         "bus {bus}: {} kills, {} tables switched in, {} refused; executor {ticks} ticks, {run} \
          run, {total_misses} deadline misses ({misses} while the reference watched, {} samples)",
@@ -691,12 +779,21 @@ fn a_stalled_monitor_slows_nothing_and_counts_what_it_missed() {
         assert!(t0.elapsed() < SAFETY, "the monitor printed no cycles");
         thread::sleep(Duration::from_millis(20));
     }
-    // Stall it for 1.4 times what its buffer holds.
-    let stall = Duration::from_secs_f64(1.4 * TELEMETRY_BUFFER_SAMPLES as f64 * PERIOD_US as f64 / 1e6);
+    // Stall it while the executor publishes 1.4 times what its buffer holds (counted by the
+    // reference, so a slow guest that skips ticks still overflows the buffer).
+    let stall_samples = TELEMETRY_BUFFER_SAMPLES as u64 * 14 / 10;
     monitor.signal(libc::SIGSTOP);
     let stopped_at = Instant::now();
     let before = cycles_of(&monitor.lines.lock().unwrap());
-    thread::sleep(stall);
+    let seen_at_stop = reference.count();
+    while reference.count() - seen_at_stop < stall_samples {
+        assert!(
+            stopped_at.elapsed() < SAFETY,
+            "the executor stopped publishing"
+        );
+        thread::sleep(Duration::from_millis(10));
+    }
+    let stall = stopped_at.elapsed();
     monitor.signal(libc::SIGCONT);
     let resumed_at = Instant::now();
     // Let it catch up and print a few cycles past the stall.
@@ -742,7 +839,10 @@ fn a_stalled_monitor_slows_nothing_and_counts_what_it_missed() {
     // skipped ticks).
     let cycles = cycles_of(&lines);
     let (_, c_before, _, k_before) = *before.last().unwrap();
-    assert!(k_before <= total_misses, "missed {k_before} samples before the stall");
+    assert!(
+        k_before <= total_misses,
+        "missed {k_before} samples before the stall"
+    );
     // After: the first cycle line with more missed samples is c_a, the cycle in progress when it
     // stopped; the next, c_b, is the cycle of its first sample after the gap; the cycles in
     // between it never saw and does not print.
@@ -757,7 +857,10 @@ fn a_stalled_monitor_slows_nothing_and_counts_what_it_missed() {
     assert!(c_b > c_a + 1, "no cycle skipped: {c_a} then {c_b}");
     let printed: BTreeSet<u64> = cycles.iter().map(|c| c.1).collect();
     for c in c_a + 1..c_b {
-        assert!(!printed.contains(&c), "cycle {c} printed although never seen");
+        assert!(
+            !printed.contains(&c),
+            "cycle {c} printed although never seen"
+        );
     }
     // Ground truth from the reference: every sample of cycles c_a+1 ..= c_b-1 was lost, and at
     // most those of c_a ..= c_b; the count also holds ticks the executor skipped in the gap.
@@ -772,8 +875,14 @@ fn a_stalled_monitor_slows_nothing_and_counts_what_it_missed() {
         stall.as_secs_f64(),
         c_b - c_a - 1
     );
-    assert!(lost >= lower, "counted {lost} < {lower} samples surely lost");
-    assert!(lost <= upper, "counted {lost} > {upper} samples at most lost");
+    assert!(
+        lost >= lower,
+        "counted {lost} < {lower} samples surely lost"
+    );
+    assert!(
+        lost <= upper,
+        "counted {lost} > {upper} samples at most lost"
+    );
     // Safe overflow: it lost the oldest and kept the newest buffer-full (the reference's
     // timestamps place the stall's ends within about a cycle each).
     assert!(
