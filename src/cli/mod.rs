@@ -1,6 +1,7 @@
 //! The `pmc` subcommands. Each one parses nothing itself (clap does), loads its config, calls the
 //! library and formats the result; file output lives here, at the edge.
 
+mod bench;
 mod drive_sim;
 mod executor;
 mod monitor;
@@ -75,6 +76,8 @@ pub enum Command {
     Record(record::RecordArgs),
     /// Turn an MCAP recording into SVG plots and a summary.
     Report(report::ReportArgs),
+    /// Benchmarks: `pmc bench rt` (executor wake-up latency against cyclictest, telemetry latency).
+    Bench(bench::BenchArgs),
 }
 
 /// Options shared by the planning subcommands.
@@ -103,5 +106,6 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Replay(args) => replay::run(&args),
         Command::Record(args) => record::run(&args),
         Command::Report(args) => report::run(&args),
+        Command::Bench(args) => bench::run(&args),
     }
 }
