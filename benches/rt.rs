@@ -1,0 +1,101 @@
+//! The cyclic function's compute time: one `CycleState::step` in Running, streaming the 1 Hz
+//! heuristic Adept cycle (planned here, as tests/ipc_table.rs builds it): decode of the four
+//! TPDOs (and every 50th tick the four heartbeats, 100 ms at 2 ms as rt-config/cell.toml's
+//! heartbeat-producer-ms), the fault checks, the table's interpolation at the tick, the unit
+//! conversions, the encoding of four RPDO1 and the SYNC, the telemetry sample.
+//!
+//! The wake-up latency of the loop around it is `pmc bench rt` (docs/results.md).
+
+use std::hint::black_box;
+use std::path::Path;
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use peppermill::{
+    CanFrame, CellConfig, CycleConfig, CycleInput, CycleState, FLAG_TABLE_ACTIVE, Heartbeat,
+    LookupTable, Method, NmtState, NodeId, Phase, PlanRequest, PmcConfig, TableOffer, Tpdo1,
+    plan_adept, table_mailbox,
+};
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// TPDO1 of each drive in Operation Enabled at `counts`, and with `heartbeats` the four
+/// heartbeats after them.
+fn frames(nodes: [NodeId; 4], counts: [i32; 4], heartbeats: bool) -> Vec<CanFrame> {
+    let mut f: Vec<CanFrame> = (0..4)
+        .map(|j| {
+            Tpdo1 {
+                statusword: 0x1237,
+                position_actual_counts: counts[j],
+                torque_actual_permille: 250,
+            }
+            .encode(nodes[j])
+        })
+        .collect();
+    if heartbeats {
+        for node in nodes {
+            let hb = Heartbeat {
+                state: NmtState::Operational,
+            };
+            f.push(hb.encode(node));
+        }
+    }
+    f
+}
+
+fn cycle_step(c: &mut Criterion) {
+    let cell = CellConfig::load(&root().join("rt-config/cell.toml")).unwrap();
+    let pmc = PmcConfig::load(&root().join("rt-config/pmc.toml")).unwrap();
+    let req = PlanRequest {
+        freq_hz: 1.0,
+        method: Method::Heuristic,
+        samples: 600,
+    };
+    let plan = plan_adept(&pmc, req).unwrap();
+    let cfg = CycleConfig::from_cell(&cell);
+    let table = LookupTable::from_plan(&plan, &pmc.robot, cfg.period_s, 1).unwrap();
+    let n_records = table.records().len();
+    let first = table.records()[0].psi;
+    let counts: [i32; 4] = std::array::from_fn(|j| cfg.units[j].rad_to_counts(first[j]).unwrap());
+    let (mut tx, rx) = table_mailbox();
+    tx.offer(TableOffer::new(table)).unwrap();
+    let mut state = CycleState::new(cfg, counts, rx, 0);
+    let plain = frames(cfg.node_ids, counts, false);
+    let with_hb = frames(cfg.node_ids, counts, true);
+    let input = |tick: u64| CycleInput {
+        tick,
+        now_ns: tick * cfg.period_ns,
+        received: if tick % 50 == 0 { &with_hb } else { &plain },
+        stop: None,
+        wake_latency_ns: 0,
+        deadline_misses: 0,
+    };
+    // Enable the drives and switch the table in (it starts at their pose).
+    let mut tick = 0;
+    while tick < 100 && state.telemetry().flags & FLAG_TABLE_ACTIVE == 0 {
+        state.step(&input(tick));
+        tick += 1;
+    }
+    assert_eq!(state.phase(), Phase::Running);
+    assert_eq!(state.telemetry().table_id, 1, "the table is streamed");
+
+    let mut g = c.benchmark_group("cycle_step");
+    g.bench_function(
+        format!("running_adept_1hz_heuristic_{n_records}_samples"),
+        |b| {
+            b.iter(|| {
+                let frames = state.step(black_box(&input(tick)));
+                tick += 1;
+                black_box(frames);
+            })
+        },
+    );
+    g.finish();
+    // Still streaming after all those ticks: nothing faulted the cell on the way.
+    assert_eq!(state.phase(), Phase::Running);
+    assert_eq!(state.stop_reason(), None);
+}
+
+criterion_group!(benches, cycle_step);
+criterion_main!(benches);
