@@ -44,6 +44,8 @@ for f in cell.toml pmc.toml; do
 done
 run install -d -o pmc -g pmc -m 0750 /var/lib/pmc /var/lib/pmc/recordings
 run install -D -m 0644 "$ROOT/docs/deploy.md" /usr/local/share/doc/pmc/deploy.md
+run install -D -m 0644 "$ROOT/deploy/pmc-tmpfiles.conf" /etc/tmpfiles.d/pmc.conf
+run systemd-tmpfiles --create /etc/tmpfiles.d/pmc.conf
 for u in pmc-executor.service pmc-record.service; do
     run install -m 0644 "$ROOT/deploy/$u" "/etc/systemd/system/$u"
 done

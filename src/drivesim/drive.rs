@@ -866,12 +866,12 @@ impl SimDrive {
     }
 
     /// How many SYNC periods the master skipped before this SYNC, judged by the time the new
-    /// target covers (docs/drive-sim.md, "Missed SYNCs"): the `m` in 1..=[`MAX_EXTRAPOLATED_SYNCS`]
-    /// + 1 whose constant-acceleration extrapolation of the last targets, `r + m s + m (m + 1)
-    /// / 2 a`, lands nearest the new target, counted only if the motor moves (a step of at
-    /// least [`BRIDGE_MIN_STEP_COUNTS`]), one period misses the new target by half a step or
-    /// more, and that `m` explains it four times better. A skipped SYNC of a slow motor costs
-    /// little and is not looked for.
+    /// target covers (docs/drive-sim.md, "Missed SYNCs"). Of the `m` from 1 to
+    /// [`MAX_EXTRAPOLATED_SYNCS`] + 1, take the one whose constant-acceleration extrapolation
+    /// of the last targets (`r + m s + a m (m + 1) / 2`) lands nearest the new target. It counts
+    /// only if the motor moves (a step of at least [`BRIDGE_MIN_STEP_COUNTS`]), one period
+    /// misses the new target by half a step or more, and that `m` explains it four times
+    /// better. A skipped SYNC of a slow motor costs little and is not looked for.
     fn missed_syncs(&self, new_target: i32) -> u64 {
         if !(self.state == Cia402State::OperationEnabled && self.csp() && self.was_enabled) {
             return 0;

@@ -11,14 +11,19 @@
 //! ```text
 //! u_k     = Kp (r_k - p_k) + Kd ((r_k - r_{k-1}) - (p_k - p_{k-1})) / T      tracking term
 //! tau_k   = clamp(tau_ff_k + u_k, -tau_max, tau_max)                         torque actual
-//! J theta'' = tau_k - tau_L,  tau_L = tau_ff_k                               plant over [t_k, t_k+1]
+//! J theta'' = tau_k - tau_L,  over [t_k, t_k+1]                               plant
+//! tau_L   = tau_ff_k - J (r_{k+1} - 2 r_k + r_{k-1}) / T^2                   load (default)
+//! tau_L   = tau_ff_k                        (ServoModel::inertia_in_feed_forward = false)
 //! Kp = J wn^2,  Kd = 2 zeta wn J,  wn = min(natural frequency, 0.25 / T)
 //! ```
 //!
-//! The sim has no robot model, so the load torque `tau_L` is taken to be exactly what the
-//! feed-forward announces: the feed-forward is right, and the tracking loop accelerates the
-//! inertia `J` alone (the net torque on it is `tau_k - tau_ff_k`, which is `u_k` unless the
-//! torque saturates).
+//! The sim has no robot model, so it takes the feed-forward to be right: the whole motor
+//! torque of the motion the targets describe, the motor's own inertia included (pmc's torques
+//! contain `J_eq psi''`). The load on the shaft is then the feed-forward less `J a`, and the
+//! tracking loop only corrects what rounding and sampling leave. The drive (src/drivesim/
+//! drive.rs) integrates the plant over `[t_k, t_k+1]` when `r_{k+1}` arrives, before it samples
+//! `p_{k+1}`. For a master whose feed-forward is the load alone, `tau_L = tau_ff` and the loop
+//! accelerates `J` itself.
 
 #![forbid(unsafe_code)]
 
