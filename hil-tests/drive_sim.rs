@@ -113,6 +113,10 @@ fn drive_sim(args: &[&str], name: &str) -> Process {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_pmc"));
     cmd.current_dir(repo())
         .args(["drive-sim", "--iface", IFACE])
+        // The masters here are scripted, ordinary processes in a loaded guest: a pause of theirs
+        // must not look like a lost master (the SYNC timeout has its unit test, and the
+        // executor's hil-tests run with it on).
+        .args(["--sync-timeout-ms", "0"])
         .args(args);
     Process::spawn(&mut cmd, scratch(&format!("{name}.stderr")))
 }
@@ -341,12 +345,15 @@ fn drive_sim_follows_the_master_on_a_real_bus() {
     let (dump, dump_log) = candump("follow");
     let mut m = Master::open();
     let positions = start_rad.map(|p| p.to_string()).join(",");
+    // This master's feed-forward is a constant offset, not the motion's torque: the tracking
+    // loop must accelerate the motor inertia itself (docs/drive-sim.md, "The load").
     let mut sim = drive_sim(
         &[
             "--exit-after-syncs",
             &SYNCS.to_string(),
             "--position-rad",
             &positions,
+            "--servo-feed-forward-without-inertia",
         ],
         "follow",
     );

@@ -233,15 +233,23 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
 
 /// The `pmc monitor --plain` lines of the replay (docs/monitor.md): one `cycle` line for each
 /// robot cycle it saw from its start to its end (the first is whole: the monitor started before
-/// the table; the 20th never ends, the executor stops in it), in the documented format, the
+/// the table; the 20th ends only if ticks were skipped), in the documented format, the
 /// table's id, method and frequency, per motor a least margin that is the replay's own, OK.
 fn check_monitor_lines(text: &str, s: &serde_json::Value) {
-    let table = format!("table 0x{:016x} heuristic 1 Hz", s["table_id"].as_u64().unwrap());
+    let table = format!(
+        "table 0x{:016x} heuristic 1 Hz",
+        s["table_id"].as_u64().unwrap()
+    );
     let cycles: Vec<&str> = text.lines().filter(|l| l.starts_with("cycle ")).collect();
-    assert_eq!(
-        cycles.len() as u64,
-        CYCLES - 1,
-        "one line per completed cycle:\n{text}"
+    // Skipped ticks keep their numbers (table time stays on the wall clock), so with `d`
+    // deadline misses the 2000 ticks in Running end `d` ticks into a 21st cycle and the 20th
+    // completes: 19 lines, or 20 if the run skipped ticks.
+    let misses = num(s, "deadline_misses") as u64;
+    let expected = (CYCLES * 100 + misses - 1) / 100;
+    assert!(
+        cycles.len() as u64 >= CYCLES - 1 && cycles.len() as u64 <= expected,
+        "one line per completed cycle ({} to {expected} expected, {misses} deadline misses):\n{text}",
+        CYCLES - 1
     );
     let peak = 3.8;
     let mut least_pct = [f64::INFINITY; 4];
@@ -256,7 +264,10 @@ fn check_monitor_lines(text: &str, s: &serde_json::Value) {
             let pct: f64 = m[2 + 2 * j].parse().unwrap();
             least_pct[j] = least_pct[j].min(pct);
         }
-        assert!(fields[2].starts_with("least ") && fields[2].ends_with(" N m"), "{line}");
+        assert!(
+            fields[2].starts_with("least ") && fields[2].ends_with(" N m"),
+            "{line}"
+        );
         let misses: u64 = fields[3].strip_prefix("misses ").unwrap().parse().unwrap();
         assert!(misses <= num(s, "deadline_misses") as u64, "{line}");
         assert!(fields[4].starts_with("missed-samples "), "{line}");

@@ -67,8 +67,8 @@ pub struct DriveSimArgs {
     #[arg(long, value_name = "NODE@WHEN", value_parser = SimFaultSwitch::parse_silent)]
     pub fault_silent: Vec<SimFaultSwitch>,
     /// In Operation Enabled, no SYNC for this long is an RPDO timeout: each drive sends EMCY
-    /// 0x8250 and goes to Fault on its own (its reaction to a lost master). Default: 20 SYNC
-    /// periods, at least 100 ms; 0 switches the check off.
+    /// 0x8250 and goes to Fault on its own (its reaction to a lost master). Default: the
+    /// cell's heartbeat-consumer-timeout-ms, or 20 SYNC periods if longer; 0 switches it off.
     #[arg(long, value_name = "MS")]
     pub sync_timeout_ms: Option<u64>,
     /// Make NODE refuse Operation Enabled: it stays in Switched On.

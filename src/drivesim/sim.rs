@@ -51,11 +51,16 @@ pub enum DriveSimConfigError {
 
 impl DriveSimConfig {
     /// The cell's drives ([`SimDriveConfig::from_cell_drive`]: at rest at 0 counts, default
-    /// servo model, no faults), running until stopped.
+    /// servo model, no faults), running until stopped. Their SYNC timeout is the master's
+    /// patience with them, `heartbeat-consumer-timeout-ms`, or 20 periods if that is longer:
+    /// the drives wait as long for the master as it waits for them.
     pub fn from_cell(cell: &CellConfig) -> Self {
+        let sync_timeout = Duration::from_millis(cell.heartbeat.consumer_timeout_ms.into())
+            .max(Duration::from_micros(u64::from(cell.rt.period_us) * 20));
         Self {
-            drives: cell.drives.map(|d| {
-                SimDriveConfig::from_cell_drive(&d, cell.heartbeat.producer_ms, cell.rt.period_us)
+            drives: cell.drives.map(|d| SimDriveConfig {
+                sync_timeout: Some(sync_timeout),
+                ..SimDriveConfig::from_cell_drive(&d, cell.heartbeat.producer_ms, cell.rt.period_us)
             }),
             exit_after_syncs: None,
         }
