@@ -288,7 +288,12 @@ fn can_receivers() -> usize {
     ["/proc/net/can/rcvlist_all", "/proc/net/can/rcvlist_fil"]
         .iter()
         .filter_map(|p| std::fs::read_to_string(p).ok())
-        .map(|t| t.lines().filter(|l| l.contains(IFACE)).count())
+        // Entry lines only: "(vcan0: no entry)" names the interface too.
+        .map(|t| {
+            t.lines()
+                .filter(|l| l.split_whitespace().next() == Some(IFACE))
+                .count()
+        })
         .sum()
 }
 

@@ -287,3 +287,129 @@ fn check_monitor_lines(text: &str, s: &serde_json::Value) {
         );
     }
 }
+
+/// Receivers registered on the bus: entry lines of the kernel's receive lists (not their
+/// "(vcan0: no entry)" lines).
+fn can_receivers() -> usize {
+    ["/proc/net/can/rcvlist_all", "/proc/net/can/rcvlist_fil"]
+        .iter()
+        .filter_map(|p| std::fs::read_to_string(p).ok())
+        .map(|t| {
+            t.lines()
+                .filter(|l| l.trim_start().starts_with(IFACE))
+                .count()
+        })
+        .sum()
+}
+
+/// Waits until `more` receivers beyond `before` are registered on the bus (a process opened
+/// its socket), at most 10 s.
+fn wait_receivers(before: usize, more: usize, what: &str) {
+    for _ in 0..1000 {
+        if can_receivers() >= before + more {
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    panic!("{what} did not open its CAN socket within 10 s");
+}
+
+/// `pmc record --can` on a real bus: every standard frame on vcan0 is in the MCAP file's
+/// `/pmc/can` channel, in order and byte for byte as candump saw them; remote and 29-bit frames
+/// are counted, not recorded.
+#[test]
+#[ignore = "needs a CAN bus"]
+fn record_captures_every_frame_on_the_bus_as_candump_sees_it() {
+    require_bus();
+    let dir = TempDir::new("record-can");
+    let cell_path = cell_toml(&dir.0);
+    let out_path = dir.0.join("bus.mcap");
+    let dump_path = dir.0.join("candump.log");
+
+    let before = can_receivers();
+    let mut dump = Command::new("candump")
+        .args(["-L", IFACE])
+        .stdout(std::fs::File::create(&dump_path).unwrap())
+        .spawn()
+        .expect("candump (can-utils) runs");
+    wait_receivers(before, 1, "candump");
+    let before = can_receivers();
+    let record = Command::new(pmc())
+        .args(["record", "--can", "--seconds", "4", "--out"])
+        .arg(&out_path)
+        .arg("--cell")
+        .arg(&cell_path)
+        .current_dir(manifest())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("pmc record starts");
+    wait_receivers(before, 1, "pmc record");
+
+    // 400 frames: identifiers, lengths and data counting up (cangen -I i -L i -D i), then one
+    // remote and one extended frame.
+    let generated = Command::new("cangen")
+        .args([
+            IFACE, "-n", "400", "-g", "1", "-I", "i", "-L", "i", "-D", "i",
+        ])
+        .status()
+        .expect("cangen runs");
+    assert!(generated.success());
+    for frame in ["123#R", "1ABCDEF0#0102"] {
+        assert!(
+            Command::new("cansend")
+                .args([IFACE, frame])
+                .status()
+                .unwrap()
+                .success()
+        );
+    }
+    let out = record.wait_with_output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!("{stdout}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "pmc record: {}", out.status);
+    // SAFETY: plain kill(2) on our own child's pid.
+    unsafe { libc::kill(dump.id() as libc::pid_t, libc::SIGTERM) };
+    let _ = dump.wait();
+
+    // candump's view, standard data frames only.
+    let dumped: Vec<(u32, Vec<u8>)> = std::fs::read_to_string(&dump_path)
+        .unwrap()
+        .lines()
+        .filter_map(|l| {
+            let (id, data) = l.split_whitespace().nth(2)?.split_once('#')?;
+            if id.len() != 3 || data.starts_with('R') {
+                return None;
+            }
+            let bytes = (0..data.len() / 2)
+                .map(|i| u8::from_str_radix(&data[2 * i..2 * i + 2], 16).unwrap())
+                .collect();
+            Some((u32::from_str_radix(id, 16).unwrap(), bytes))
+        })
+        .collect();
+    assert_eq!(dumped.len(), 400, "candump saw the 400 standard frames");
+    let rec = peppermill::read_recording(&out_path).expect("the recording reads back");
+    let recorded: Vec<(u32, Vec<u8>)> = rec
+        .can_frames
+        .iter()
+        .map(|f| {
+            assert!(
+                !f.extended && !f.fd && usize::from(f.len) == f.data.len(),
+                "{f:?}"
+            );
+            (f.id, f.data.clone())
+        })
+        .collect();
+    assert_eq!(recorded, dumped, "recorded frames = candump's, in order");
+    // Receive times are monotonic and in order.
+    assert!(
+        rec.can_frames
+            .windows(2)
+            .all(|w| w[0].timestamp_ns <= w[1].timestamp_ns)
+    );
+    assert!(
+        stdout
+            .contains("400 CAN frames from vcan0 (2 remote, error or 29-bit frames not recorded)"),
+        "{stdout}"
+    );
+}
