@@ -79,8 +79,9 @@ pub(super) fn run(args: &PlanArgs) -> anyhow::Result<()> {
         Some(file) => {
             let mut cycle = load_waypoint_cycle(file, &cfg.robot, &cfg.workspace)?;
             if let Some(f) = args.freq {
-                if !(f.is_finite() && f > 0.0) {
-                    anyhow::bail!("--freq {f}: must be a positive frequency");
+                // A cycle of 1 ms to 1e6 s: outside it the rescaled 4-5-6-7 legs turn NaN.
+                if !(f.is_finite() && (1e-6..=1000.0).contains(&f)) {
+                    anyhow::bail!("--freq {f}: must be a frequency in [1e-6, 1000] Hz");
                 }
                 let scale = 1.0 / (f * cycle.duration());
                 for leg in &mut cycle.legs {

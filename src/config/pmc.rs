@@ -378,11 +378,13 @@ impl PmcConfig {
                 .finite("adept-cycle.rotation-deg", a.rotation_deg)?
                 .to_radians(),
         };
-        if adept.lame_exponent < 2.0 {
+        // Above 100 the curve is a rectangle to within 1 %, and the dual numbers' integer powers
+        // of m / 2 overflow (a panic found by feeding the planner m = 1e300).
+        if !(2.0..=100.0).contains(&adept.lame_exponent) {
             return Err(ck.fail(
                 "adept-cycle.lame-exponent",
                 adept.lame_exponent,
-                "must be >= 2 (below 2 the curve has corners at the pick and the place)",
+                "must be in [2, 100] (below 2 the curve has corners at the pick and the place)",
             ));
         }
         let h = raw.heuristic;

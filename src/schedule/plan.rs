@@ -124,11 +124,13 @@ pub const SAMPLES_RANGE: (usize, usize) = (20, 1_000_000);
 
 /// Plans the Adept cycle of `cfg` at `req.freq_hz`.
 pub fn plan_adept(cfg: &PmcConfig, req: PlanRequest) -> Result<Plan, PlanError> {
-    if !(req.freq_hz.is_finite() && req.freq_hz > 0.0 && req.freq_hz <= 100.0) {
+    // Below 1e-6 Hz (a cycle of over 11 days) the 4-5-6-7 law's powers of t/T underflow and
+    // the cycle turns NaN: refused here, naming the frequency.
+    if !(req.freq_hz.is_finite() && req.freq_hz >= 1e-6 && req.freq_hz <= 100.0) {
         return Err(PlanError::InvalidRequest {
             what: "frequency (Hz)",
             value: req.freq_hz,
-            reason: "must be in (0, 100]",
+            reason: "must be in [1e-6, 100]",
         });
     }
     plan_cycle(cfg, adept_cycle(&cfg.adept, req.freq_hz), req)

@@ -182,6 +182,12 @@ impl Path for Stationary {
     }
 }
 
+/// Shortest `segment-s` (s): a move shorter than a millisecond is no move a cell can stream.
+const MIN_SEGMENT_S: f64 = 1e-3;
+
+/// Longest `segment-s` or `dwell-s` (s), over eleven days.
+const MAX_DURATION_S: f64 = 1e6;
+
 /// Points checked per segment for reach and workspace.
 const CHECK_POINTS: usize = 400;
 
@@ -242,25 +248,32 @@ pub fn load_waypoint_cycle(
             .map_err(|e| unreachable(place(), pose, format!("cannot be reached: {e}")))
     };
     for (i, w) in raw.waypoint.iter().enumerate() {
-        if !w
-            .pose
+        if !w.pose.iter().all(|v| v.is_finite()) {
+            return Err(invalid(i, format!("pose = {:?} is not finite", w.pose)));
+        }
+        if let Some((k, v)) = w
+            .via
             .iter()
-            .chain(w.via.iter().flatten())
-            .all(|v| v.is_finite())
+            .enumerate()
+            .find(|(_, v)| !v.iter().all(|c| c.is_finite()))
         {
+            return Err(invalid(i, format!("via[{k}] = {v:?} is not finite")));
+        }
+        // Beyond these bounds the 4-5-6-7 law's powers of t/T overflow or underflow to NaN.
+        if !(w.segment_s.is_finite() && (MIN_SEGMENT_S..=MAX_DURATION_S).contains(&w.segment_s)) {
             return Err(invalid(
                 i,
-                format!("pose or via {:?} is not finite", w.pose),
+                format!(
+                    "segment-s = {} must be in [{MIN_SEGMENT_S}, {MAX_DURATION_S:e}] s",
+                    w.segment_s
+                ),
             ));
         }
-        if !(w.segment_s.is_finite() && w.segment_s > 0.0) {
+        if !(w.dwell_s.is_finite() && (0.0..=MAX_DURATION_S).contains(&w.dwell_s)) {
             return Err(invalid(
                 i,
-                format!("segment-s = {} must be > 0", w.segment_s),
+                format!("dwell-s = {} must be in [0, {MAX_DURATION_S:e}] s", w.dwell_s),
             ));
-        }
-        if !(w.dwell_s.is_finite() && w.dwell_s >= 0.0) {
-            return Err(invalid(i, format!("dwell-s = {} must be >= 0", w.dwell_s)));
         }
         check_pose(&|| format!("waypoint {} ({})", i + 1, name_of(i)), w.pose)?;
     }
