@@ -17,6 +17,9 @@ cargo clippy --all-targets -- -D warnings
 step "unit and integration tests (cargo test)"
 cargo test
 
+step "fuzz targets: table reader, CAN decoder, config loaders (fuzz/run.sh, bounded time each)"
+bash fuzz/run.sh
+
 step "hil-tests: the bus itself (candump/cansend on vcan)"
 bash hil-tests/uml/selftest.sh
 

@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 # Test targets (tests/<name>.rs or [[test]] entries of Cargo.toml) that hold hil-tests.
-HIL_TARGETS=(${PMC_HIL_TARGETS:-hil_executor hil_drive_sim})
+HIL_TARGETS=(${PMC_HIL_TARGETS:-hil_executor hil_drive_sim hil_bad_frames})
 
 mapfile -t bins < <(
   cargo test --no-run --message-format=json $(printf -- '--test %s ' "${HIL_TARGETS[@]}") 2>/dev/null |
@@ -31,7 +31,7 @@ fi
 
 # The binaries find `pmc` through CARGO_BIN_EXE_pmc at compile time; tell them the absolute
 # path of this build too, for tests that spawn it by name.
-export PMC_BIN="$PWD/target/debug/pmc"
+export PMC_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/pmc"
 inner=$(mktemp "${TMPDIR:-/var/tmp}/pmc-hil.XXXXXX.sh")
 trap 'rm -f "$inner"' EXIT
 {

@@ -272,7 +272,10 @@ pub fn load_waypoint_cycle(
         if !(w.dwell_s.is_finite() && (0.0..=MAX_DURATION_S).contains(&w.dwell_s)) {
             return Err(invalid(
                 i,
-                format!("dwell-s = {} must be in [0, {MAX_DURATION_S:e}] s", w.dwell_s),
+                format!(
+                    "dwell-s = {} must be in [0, {MAX_DURATION_S:e}] s",
+                    w.dwell_s
+                ),
             ));
         }
         check_pose(&|| format!("waypoint {} ({})", i + 1, name_of(i)), w.pose)?;
