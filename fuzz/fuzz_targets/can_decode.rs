@@ -48,7 +48,10 @@ fuzz_target!(|bytes: &[u8]| {
     assert_eq!(again.id(), f.id(), "{msg:?}");
     // SDO frames carry bytes the service leaves undefined (the unused data bytes of a short
     // expedited value); every other layout is fully defined, so the bytes must come back.
-    let defined = !matches!(msg, CanMessage::SdoRequest(..) | CanMessage::SdoResponse(..));
+    let defined = !matches!(
+        msg,
+        CanMessage::SdoRequest(..) | CanMessage::SdoResponse(..)
+    );
     if defined {
         assert_eq!(again.data(), f.data(), "{msg:?}");
     }

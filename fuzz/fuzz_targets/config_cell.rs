@@ -29,7 +29,11 @@ fuzz_target!(|bytes: &[u8]| {
     assert!(cell.heartbeat.consumer_timeout_ms > cell.heartbeat.producer_ms);
     assert!(u64::from(cell.heartbeat.consumer_timeout_ms) * 1000 > u64::from(cell.rt.period_us));
     assert!((100..=1_000_000).contains(&cell.rt.period_us));
-    assert!(cell.bus_load.fraction <= BUS_LOAD_LIMIT, "{:?}", cell.bus_load);
+    assert!(
+        cell.bus_load.fraction <= BUS_LOAD_LIMIT,
+        "{:?}",
+        cell.bus_load
+    );
     let m = cell.monitor.margin_warning_fraction;
     assert!(m > 0.0 && m < 1.0);
 });

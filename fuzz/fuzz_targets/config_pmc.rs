@@ -26,8 +26,18 @@ fuzz_target!(|bytes: &[u8]| {
     }
     assert!((2.0..=100.0).contains(&cfg.adept.lame_exponent));
     assert!(!cfg.heuristic.c_grid.is_empty() && !cfg.heuristic.window_grid.is_empty());
-    assert!(cfg.heuristic.window_grid.iter().all(|w| (0.0..0.5).contains(w)));
+    assert!(
+        cfg.heuristic
+            .window_grid
+            .iter()
+            .all(|w| (0.0..0.5).contains(w))
+    );
     assert!(cfg.heuristic.min_scaling > 0.0 && cfg.heuristic.min_scaling < 1.0);
-    assert!(cfg.scheduler.torque_weights.iter().all(|w| w.is_finite() && *w > 0.0));
+    assert!(
+        cfg.scheduler
+            .torque_weights
+            .iter()
+            .all(|w| w.is_finite() && *w > 0.0)
+    );
     let _ = cfg.robot.model_hash();
 });

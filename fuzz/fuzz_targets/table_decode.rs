@@ -57,7 +57,10 @@ fn check(bytes: &[u8]) {
         let t = h.cycle_time_s * (k as f64 / 3.0 - 0.5);
         let sp = table.setpoint_at(t);
         let values = sp.psi.iter().chain(&sp.psi_dot).chain(&sp.tau_ff);
-        assert!(values.clone().all(|v| v.is_finite()), "setpoint at {t}: {sp:?}");
+        assert!(
+            values.clone().all(|v| v.is_finite()),
+            "setpoint at {t}: {sp:?}"
+        );
     }
     let _ = validate_for_cell(&table, cell(), h.model_hash);
 }
