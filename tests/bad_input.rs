@@ -345,7 +345,14 @@ fn tables_outside_the_cell_are_refused_naming_sample_motor_value_and_limit() {
         "speed.pmct",
         with_f64(good.clone(), value_offset(11, 3, 1), -700.0),
     );
-    refused_everywhere(&f, false, &["sample", "motor 3 (psi_2R)", "628.3"]);
+    refused_everywhere(
+        &f,
+        false,
+        &[
+            "motor 3 (psi_2R): |psi_dot| = ",
+            "exceeds the speed limit 628.3 rad/s",
+        ],
+    );
 
     // 4 N m on motor 0 (peak 3.8 N m).
     let f = dir.file(
