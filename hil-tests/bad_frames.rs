@@ -79,8 +79,8 @@ impl Drop for TempDir {
     }
 }
 
-/// The shipped cell at a 10 ms period, with a heartbeat timeout and TPDO limit a loaded
-/// single-CPU guest cannot trip by accident (as hil-tests/executor.rs).
+/// The shipped cell at a 10 ms period, with a heartbeat timeout, TPDO limit and overrun limit a
+/// loaded single-CPU guest cannot trip by accident (as hil-tests/executor.rs).
 fn cell_toml(dir: &Path) -> PathBuf {
     let mut out = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
     for (from, to) in [
@@ -90,6 +90,10 @@ fn cell_toml(dir: &Path) -> PathBuf {
             "heartbeat-consumer-timeout-ms = 3000".into(),
         ),
         ("missed-tpdo-limit = 3", "missed-tpdo-limit = 50".into()),
+        (
+            "skipped-cycle-limit = 10",
+            "skipped-cycle-limit = 1000".into(),
+        ),
     ] {
         assert!(out.contains(from), "cell.toml has no line {from:?}");
         out = out.replacen(from, &to, 1);
