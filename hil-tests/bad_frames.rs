@@ -321,7 +321,7 @@ fn random_and_malformed_frames_are_counted_and_never_reach_a_setpoint() {
     let before = can_receivers();
     // Only the executor's RPDO1s and SYNCs, filtered in the kernel, with an 8 MiB receive
     // buffer and drops reported (`-d`): recording the whole flood, candump (on the guest's one
-    // CPU beside four busy processes) lost frames in one run of three.
+    // CPU beside four busy processes) lost frames in two runs of three.
     let filter = format!("{IFACE},080:7FF,201:7FF,202:7FF,203:7FF,204:7FF");
     children.0.push(
         Command::new("candump")
