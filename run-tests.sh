@@ -10,12 +10,16 @@ step() { printf '\n=== %s\n' "$*"; }
 
 step "cargo fmt --check"
 cargo fmt --check
+cargo fmt --check --manifest-path fuzz/Cargo.toml
 
 step "cargo clippy --all-targets -- -D warnings"
 cargo clippy --all-targets -- -D warnings
 
 step "unit and integration tests (cargo test)"
 cargo test
+
+step "fuzz targets: table reader, CAN decoder, config loaders (fuzz/run.sh, bounded time each)"
+bash fuzz/run.sh
 
 step "hil-tests: the bus itself (candump/cansend on vcan)"
 bash hil-tests/uml/selftest.sh
