@@ -28,16 +28,17 @@
 //! PMC_HIL_TARGETS=hil_bad_frames bash hil-tests/run-hil.sh
 //! ```
 
+mod common;
+use common::*;
+
 use std::io::BufRead;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use peppermill::{CanBus, CanFrame, CanIoError, InterfaceName, LookupTable, PmcConfig};
 use peppermill::{TableHeader, TableMethod, TableRecord, write_file};
 
-const IFACE: &str = "vcan0";
-const PERIOD_US: u32 = 10_000;
 const COUNTS_PER_REV: f64 = 131_072.0;
 const RATED_NM: f64 = 1.3;
 const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
@@ -47,61 +48,6 @@ const BURSTS: usize = 150;
 const BURST_LEN: usize = 4;
 /// Frames of each `cangen` run.
 const CANGEN_FRAMES: usize = 60;
-
-fn manifest() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn require_bus() -> String {
-    match std::env::var("PMC_HIL_BUS") {
-        Ok(b) if !b.is_empty() => b,
-        _ => panic!(
-            "PMC_HIL_BUS is not set: this hil-test needs a real SocketCAN vcan0. Run it as \
-             `PMC_HIL_TARGETS=hil_bad_frames bash hil-tests/run-hil.sh` (docs/hil.md)"
-        ),
-    }
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("pmc-badframes-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        Self(d)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// The shipped cell at a 10 ms period, with a heartbeat timeout, TPDO limit and overrun limit a
-/// loaded single-CPU guest cannot trip by accident (as hil-tests/executor.rs).
-fn cell_toml(dir: &Path) -> PathBuf {
-    let mut out = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
-    for (from, to) in [
-        ("period-us = 2000", format!("period-us = {PERIOD_US}")),
-        (
-            "heartbeat-consumer-timeout-ms = 250",
-            "heartbeat-consumer-timeout-ms = 3000".into(),
-        ),
-        ("missed-tpdo-limit = 3", "missed-tpdo-limit = 50".into()),
-        (
-            "skipped-cycle-limit = 10",
-            "skipped-cycle-limit = 1000".into(),
-        ),
-    ] {
-        assert!(out.contains(from), "cell.toml has no line {from:?}");
-        out = out.replacen(from, &to, 1);
-    }
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, out).unwrap();
-    path
-}
 
 /// 20 samples 10 ms apart at rest at `START`, motor `j` swinging `0.25 (j + 1)` rad.
 fn table() -> LookupTable {
@@ -244,14 +190,6 @@ fn parse_candump(path: &Path) -> Vec<Logged> {
         .collect()
 }
 
-fn can_receivers() -> usize {
-    ["/proc/net/can/rcvlist_all", "/proc/net/can/rcvlist_fil"]
-        .iter()
-        .filter_map(|p| std::fs::read_to_string(p).ok())
-        .map(|t| t.lines().filter(|l| l.contains(IFACE)).count())
-        .sum()
-}
-
 /// Our child processes, killed and reaped when dropped.
 struct Reaper(Vec<Child>);
 
@@ -311,7 +249,7 @@ fn expected_at(table: &LookupTable, m: u64) -> [(i32, i16); 4] {
 fn random_and_malformed_frames_are_counted_and_never_reach_a_setpoint() {
     let _bus = require_bus();
     let dir = TempDir::new("flood");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let table = table();
     let table_path = dir.0.join("wave.pmct");
     write_file(&table_path, &table).unwrap();

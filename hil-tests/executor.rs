@@ -13,6 +13,9 @@
 //! hil-tests/run-hil.sh
 //! ```
 
+mod common;
+use common::*;
+
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -21,124 +24,22 @@ use std::time::{Duration, Instant};
 
 use peppermill::{
     CanBus, CanFrame, CanIoError, CanMessage, Cia402State, Heartbeat, InterfaceName, LookupTable,
-    Nmt, NmtCommand, NmtState, NodeId, PmcConfig, Rpdo1, SdoExpedited, SdoRequest, SdoResponse,
-    TableHeader, TableMethod, TableRecord, Tpdo1, decode_frame, startup_sdo_writes, write_file,
+    Nmt, NmtCommand, NmtState, Rpdo1, SdoExpedited, SdoRequest, SdoResponse, Tpdo1, decode_frame,
+    startup_sdo_writes, write_file,
 };
 
-const IFACE: &str = "vcan0";
-const PERIOD_US: u32 = 10_000;
 const CYCLES: u64 = 60;
 const COUNTS_PER_REV: f64 = 131_072.0;
 const RATED_NM: f64 = 1.3;
 const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
-
-fn manifest() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// Fails loudly unless run through hil-tests/uml/run.sh (or on a host with vcan0).
-fn require_bus() -> String {
-    match std::env::var("PMC_HIL_BUS") {
-        Ok(b) if !b.is_empty() => b,
-        _ => panic!(
-            "PMC_HIL_BUS is not set: this hil-test needs a real SocketCAN vcan0. Run it as \
-             `hil-tests/run-hil.sh` \
-             (docs/hil.md)"
-        ),
-    }
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("pmc-rt-hil-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        Self(d)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// The shipped cell file at a 10 ms period, with a heartbeat timeout and TPDO limit that a
-/// loaded single-CPU guest cannot trip by accident.
-fn cell_toml(dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
-    let mut out = text.clone();
-    for (from, to) in [
-        ("period-us = 2000", format!("period-us = {PERIOD_US}")),
-        (
-            "heartbeat-consumer-timeout-ms = 250",
-            "heartbeat-consumer-timeout-ms = 3000".into(),
-        ),
-        ("missed-tpdo-limit = 3", "missed-tpdo-limit = 50".into()),
-        // A stalled single-CPU guest must not stop the cell as an overrun (hil-tests/faults.rs
-        // tests that limit).
-        (
-            "skipped-cycle-limit = 10",
-            "skipped-cycle-limit = 1000".into(),
-        ),
-        ("interface = \"vcan0\"", format!("interface = \"{IFACE}\"")),
-    ] {
-        assert!(out.contains(from), "cell.toml has no line {from:?}");
-        out = out.replacen(from, &to, 1);
-    }
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, out).unwrap();
-    path
-}
 
 /// A 0.2 s cycle of 20 samples 10 ms apart, at rest at its start, for the shipped robot model.
 fn table() -> LookupTable {
     wave(0x7AB1E, START, 0.25, 20)
 }
 
-/// `n` samples 10 ms apart starting at rest at `start`, motor `j` swinging `amp (j + 1)` rad.
-fn wave(table_id: u64, start: [f64; 4], amp: f64, n: usize) -> LookupTable {
-    let robot = PmcConfig::load(&manifest().join("rt-config/pmc.toml")).unwrap();
-    let h = 0.01;
-    let cycle = n as f64 * h;
-    let w = std::f64::consts::TAU / cycle;
-    let records = (0..n)
-        .map(|k| {
-            let t = k as f64 * h;
-            let mut r = TableRecord {
-                t_s: t,
-                psi: start,
-                psi_dot: [0.0; 4],
-                tau_ff: [0.0; 4],
-            };
-            for j in 0..4 {
-                let a = amp * (j as f64 + 1.0);
-                r.psi[j] += a * (1.0 - (w * t).cos());
-                r.psi_dot[j] = a * w * (w * t).sin();
-                r.tau_ff[j] = 0.5 + 0.3 * (w * t).sin() - 0.1 * j as f64;
-            }
-            r
-        })
-        .collect();
-    let header = TableHeader {
-        method: TableMethod::Heuristic,
-        model_hash: robot.robot.model_hash(),
-        frequency_hz: 1.0 / cycle,
-        cycle_time_s: cycle,
-        sample_period_s: h,
-        table_id,
-    };
-    LookupTable::new(header, records).unwrap()
-}
-
 fn counts(psi_rad: f64) -> i32 {
     (psi_rad * COUNTS_PER_REV / std::f64::consts::TAU).round() as i32
-}
-
-fn node(n: u8) -> NodeId {
-    NodeId::new(n).unwrap()
 }
 
 /// Four CiA 402 drives, nodes 1..4, as docs/can-protocol.md describes them.
@@ -282,19 +183,6 @@ fn parse_candump(path: &Path) -> Vec<(u16, Vec<u8>)> {
             (u16::from_str_radix(id, 16).unwrap(), bytes)
         })
         .collect()
-}
-
-fn can_receivers() -> usize {
-    ["/proc/net/can/rcvlist_all", "/proc/net/can/rcvlist_fil"]
-        .iter()
-        .filter_map(|p| std::fs::read_to_string(p).ok())
-        // Entry lines only: "(vcan0: no entry)" names the interface too.
-        .map(|t| {
-            t.lines()
-                .filter(|l| l.split_whitespace().next() == Some(IFACE))
-                .count()
-        })
-        .sum()
 }
 
 /// A running `candump -L` writing to a file; killed (it is our child) when dropped.
@@ -473,7 +361,7 @@ fn controlwords(ticks: &[[Wire; 4]], j: usize) -> Vec<u16> {
 fn executor_streams_a_table_to_scripted_drives_and_stops_in_order() {
     let bus = require_bus();
     let dir = TempDir::new("stream");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let table = table();
     let table_path = dir.0.join("wave.pmct");
     write_file(&table_path, &table).unwrap();
@@ -650,7 +538,7 @@ fn executor_streams_a_table_to_scripted_drives_and_stops_in_order() {
 fn executor_streams_a_table_to_pmc_drive_sim() {
     let _bus = require_bus();
     let dir = TempDir::new("drivesim");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let table = table();
     let table_path = dir.0.join("wave.pmct");
     write_file(&table_path, &table).unwrap();
@@ -706,7 +594,7 @@ fn executor_streams_a_table_to_pmc_drive_sim() {
 fn an_emcy_from_one_drive_quick_stops_all_four() {
     let _bus = require_bus();
     let dir = TempDir::new("emcy");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let table_path = dir.0.join("wave.pmct");
     write_file(&table_path, &table()).unwrap();
     let dump = Candump::start(&dir.0);
@@ -746,7 +634,7 @@ fn an_emcy_from_one_drive_quick_stops_all_four() {
 fn a_drive_refusing_enable_is_named_with_its_state() {
     let _bus = require_bus();
     let dir = TempDir::new("refuse");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let table_path = dir.0.join("wave.pmct");
     write_file(&table_path, &table()).unwrap();
     let sim = DriveSim::start(&cell, &table_path, &["--fault-refuse-enable", "2"]);
@@ -768,7 +656,7 @@ fn a_drive_refusing_enable_is_named_with_its_state() {
 fn a_published_table_switches_in_at_a_boundary_and_a_foreign_pose_is_rejected() {
     let _bus = require_bus();
     let dir = TempDir::new("publish");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let a = table();
     let b = wave(0xB, START, 0.1, 16);
     let mut off = START;
@@ -877,7 +765,7 @@ fn a_published_table_switches_in_at_a_boundary_and_a_foreign_pose_is_rejected() 
 fn sigterm_stops_the_drives_in_order() {
     let _bus = require_bus();
     let dir = TempDir::new("sigterm");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let table_path = dir.0.join("wave.pmct");
     write_file(&table_path, &table()).unwrap();
     let dump = Candump::start(&dir.0);

@@ -10,6 +10,9 @@
 //! PMC_HIL_TARGETS=hil_faults hil-tests/run-hil.sh
 //! ```
 
+mod common;
+use common::*;
+
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -18,120 +21,20 @@ use std::time::{Duration, Instant};
 
 use peppermill::{
     CanBus, CanFrame, CanIoError, CanMessage, Cia402State, Heartbeat, InterfaceName, LookupTable,
-    Nmt, NmtCommand, NmtState, NodeId, PmcConfig, Rpdo1, SdoExpedited, SdoRequest, SdoResponse,
-    TableHeader, TableMethod, TableRecord, Tpdo1, decode_frame, write_file,
+    Nmt, NmtCommand, NmtState, Rpdo1, SdoExpedited, SdoRequest, SdoResponse, Tpdo1, decode_frame,
+    write_file,
 };
 
-const IFACE: &str = "vcan0";
-const PERIOD_US: u32 = 10_000;
 const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
-
-fn manifest() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
 
 fn pmc() -> &'static str {
     env!("CARGO_BIN_EXE_pmc")
-}
-
-/// Fails loudly unless run through hil-tests/uml/run.sh (or on a host with vcan0).
-fn require_bus() -> String {
-    match std::env::var("PMC_HIL_BUS") {
-        Ok(b) if !b.is_empty() => b,
-        _ => panic!(
-            "PMC_HIL_BUS is not set: this hil-test needs a real SocketCAN vcan0. Run it as \
-             `PMC_HIL_TARGETS=hil_faults hil-tests/run-hil.sh` (docs/hil.md)"
-        ),
-    }
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("pmc-faults-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        Self(d)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// The shipped cell at a 10 ms period with limits a loaded single-CPU guest cannot trip by
-/// accident, then `overrides` (`key = value` lines replacing the line of that key).
-fn cell_toml(dir: &Path, overrides: &[(&str, &str)]) -> PathBuf {
-    let mut text = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
-    let period = PERIOD_US.to_string();
-    let base: [(&str, &str); 6] = [
-        ("period-us", &period),
-        ("heartbeat-consumer-timeout-ms", "3000"),
-        ("missed-tpdo-limit", "50"),
-        ("tx-fail-limit", "1000"),
-        ("skipped-cycle-limit", "1000"),
-        ("interface", "\"vcan0\""),
-    ];
-    for (key, value) in base.iter().chain(overrides) {
-        let start = text
-            .lines()
-            .position(|l| l.starts_with(&format!("{key} =")))
-            .unwrap_or_else(|| panic!("cell.toml has no key {key}"));
-        let mut lines: Vec<String> = text.lines().map(String::from).collect();
-        lines[start] = format!("{key} = {value}");
-        text = lines.join("\n") + "\n";
-    }
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, text).unwrap();
-    path
-}
-
-/// `n` samples 10 ms apart starting at rest at `start`, motor `j` swinging `amp (j + 1)` rad.
-fn wave(table_id: u64, start: [f64; 4], amp: f64, n: usize) -> LookupTable {
-    let robot = PmcConfig::load(&manifest().join("rt-config/pmc.toml")).unwrap();
-    let h = 0.01;
-    let cycle = n as f64 * h;
-    let w = std::f64::consts::TAU / cycle;
-    let records = (0..n)
-        .map(|k| {
-            let t = k as f64 * h;
-            let mut r = TableRecord {
-                t_s: t,
-                psi: start,
-                psi_dot: [0.0; 4],
-                tau_ff: [0.0; 4],
-            };
-            for j in 0..4 {
-                let a = amp * (j as f64 + 1.0);
-                r.psi[j] += a * (1.0 - (w * t).cos());
-                r.psi_dot[j] = a * w * (w * t).sin();
-                r.tau_ff[j] = 0.5 + 0.3 * (w * t).sin() - 0.1 * j as f64;
-            }
-            r
-        })
-        .collect();
-    let header = TableHeader {
-        method: TableMethod::Heuristic,
-        model_hash: robot.robot.model_hash(),
-        frequency_hz: 1.0 / cycle,
-        cycle_time_s: cycle,
-        sample_period_s: h,
-        table_id,
-    };
-    LookupTable::new(header, records).unwrap()
 }
 
 fn write_table(dir: &Path, name: &str, t: &LookupTable) -> PathBuf {
     let p = dir.join(format!("{name}.pmct"));
     write_file(&p, t).unwrap();
     p
-}
-
-fn node(n: u8) -> NodeId {
-    NodeId::new(n).unwrap()
 }
 
 // --- The bus capture -------------------------------------------------------------------------
@@ -160,19 +63,6 @@ fn parse_candump(path: &Path) -> Vec<Dumped> {
             Some((ts, u16::from_str_radix(id, 16).ok()?, bytes))
         })
         .collect()
-}
-
-fn can_receivers() -> usize {
-    ["/proc/net/can/rcvlist_all", "/proc/net/can/rcvlist_fil"]
-        .iter()
-        .filter_map(|p| std::fs::read_to_string(p).ok())
-        // Entry lines only: "(vcan0: no entry)" names the interface too.
-        .map(|t| {
-            t.lines()
-                .filter(|l| l.split_whitespace().next() == Some(IFACE))
-                .count()
-        })
-        .sum()
 }
 
 /// A running `candump -L` writing to a file; killed (our child) when dropped.

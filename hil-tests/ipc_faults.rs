@@ -18,6 +18,9 @@
 //! PMC_HIL_TARGETS=hil_ipc_faults hil-tests/run-hil.sh
 //! ```
 
+mod common;
+use common::*;
+
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::{BufRead, BufReader, Read};
 use std::os::unix::process::ExitStatusExt;
@@ -33,67 +36,11 @@ use peppermill::{
     TelemetrySubscriber, ipc_root_dir, write_file,
 };
 
-const IFACE: &str = "vcan0";
-const PERIOD_US: u32 = 10_000;
 /// Ticks of one cycle of every table here: 20 samples 10 ms apart.
 const CYCLE_TICKS: u64 = 20;
 const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
 const PMC: &str = env!("CARGO_BIN_EXE_pmc");
 const SAFETY: Duration = Duration::from_secs(60);
-
-fn manifest() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// Fails loudly unless run through hil-tests/uml/run.sh (or on a host with vcan0).
-fn require_bus() -> String {
-    match std::env::var("PMC_HIL_BUS") {
-        Ok(b) if !b.is_empty() => b,
-        _ => panic!(
-            "PMC_HIL_BUS is not set: this hil-test needs a real SocketCAN vcan0. Run it as \
-             `PMC_HIL_TARGETS=hil_ipc_faults hil-tests/run-hil.sh` (docs/hil.md)"
-        ),
-    }
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("pmc-ipc-hil-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        Self(d)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// The shipped cell file at a 10 ms period, with a heartbeat timeout and TPDO limit that a
-/// loaded single-CPU guest cannot trip by accident (as hil-tests/executor.rs).
-fn cell_toml(dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
-    let mut out = text.clone();
-    for (from, to) in [
-        ("period-us = 2000", format!("period-us = {PERIOD_US}")),
-        (
-            "heartbeat-consumer-timeout-ms = 250",
-            "heartbeat-consumer-timeout-ms = 3000".into(),
-        ),
-        ("missed-tpdo-limit = 3", "missed-tpdo-limit = 50".into()),
-        ("interface = \"vcan0\"", format!("interface = \"{IFACE}\"")),
-    ] {
-        assert!(out.contains(from), "cell.toml has no line {from:?}");
-        out = out.replacen(from, &to, 1);
-    }
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, out).unwrap();
-    path
-}
 
 /// 20 samples 10 ms apart starting at rest at START, motor `j` swinging `amp (j + 1)` rad.
 fn wave(table_id: u64, amp: f64) -> LookupTable {
@@ -456,7 +403,7 @@ fn check_telemetry_summary(lines: &[String]) -> (u64, u64, u64) {
 fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_is_accepted() {
     let bus = require_bus();
     let dir = TempDir::new("kill");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let a = save(&dir.0, "a", &wave(0xA, 0.25));
     let _sim = drive_sim(&cell, &a);
     let exec = executor(&cell, &a);
@@ -581,7 +528,8 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
             })
             .unwrap_or_default();
         let monitor = std::path::Path::new(&format!("{root}/iox2_{n}.node_monitor")).exists();
-        !monitor && files == ["iox2_node.details"]
+        // Killed after creating the node's folder: empty, or only its details file.
+        !monitor && (files.is_empty() || files == ["iox2_node.details"])
     };
     let half_created: Vec<String> = nodes_after
         .difference(&nodes_before)
@@ -764,7 +712,7 @@ fn cycles_of(lines: &[(Instant, String)]) -> Vec<(Instant, u64, u64, u64)> {
 fn a_stalled_monitor_slows_nothing_and_counts_what_it_missed() {
     let bus = require_bus();
     let dir = TempDir::new("stall");
-    let cell = cell_toml(&dir.0);
+    let cell = cell_toml(&dir.0, &[]);
     let a = save(&dir.0, "a", &wave(0xA, 0.25));
     let _sim = drive_sim(&cell, &a);
     let exec = executor(&cell, &a);

@@ -13,72 +13,21 @@
 //! PMC_HIL_TARGETS=hil_replay hil-tests/run-hil.sh
 //! ```
 
-use std::path::{Path, PathBuf};
+mod common;
+use common::*;
+
+use std::path::PathBuf;
 use std::process::Command;
 
 use peppermill::{CellConfig, NodeId, PmcConfig, read_file, startup_sdo_writes};
 
-const IFACE: &str = "vcan0";
 const CYCLES: u64 = 20;
 /// One per-mille step of the 1.3 N m rated torque, twice (feed-forward and torque actual are
 /// each rounded to per mille on the wire).
 const ROUNDING_NM: f64 = 2.0 * 0.5 * 1.3 / 1000.0;
 
-fn manifest() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-}
-
 fn pmc() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_pmc"))
-}
-
-/// Fails loudly unless run through hil-tests/uml/run.sh (or on a host with vcan0).
-fn require_bus() -> String {
-    match std::env::var("PMC_HIL_BUS") {
-        Ok(b) if !b.is_empty() => b,
-        _ => panic!(
-            "PMC_HIL_BUS is not set: this hil-test needs a real SocketCAN vcan0. Run it as \
-             `PMC_HIL_TARGETS=hil_replay hil-tests/run-hil.sh` (docs/hil.md)"
-        ),
-    }
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> Self {
-        let d = std::env::temp_dir().join(format!("pmc-replay-hil-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        std::fs::create_dir_all(&d).unwrap();
-        Self(d)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-/// The shipped cell at a 10 ms period, with a heartbeat timeout and TPDO limit that a loaded
-/// single-CPU guest cannot trip by accident (as hil-tests/executor.rs does).
-fn cell_toml(dir: &Path) -> PathBuf {
-    let text = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
-    let mut out = text;
-    for (from, to) in [
-        ("period-us = 2000", "period-us = 10000"),
-        (
-            "heartbeat-consumer-timeout-ms = 250",
-            "heartbeat-consumer-timeout-ms = 3000",
-        ),
-        ("missed-tpdo-limit = 3", "missed-tpdo-limit = 50"),
-    ] {
-        assert!(out.contains(from), "cell.toml has no line {from:?}");
-        out = out.replacen(from, to, 1);
-    }
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, out).unwrap();
-    path
 }
 
 fn num(v: &serde_json::Value, key: &str) -> f64 {
@@ -92,7 +41,7 @@ fn num(v: &serde_json::Value, key: &str) -> f64 {
 fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
     let bus = require_bus();
     let dir = TempDir::new("1hz");
-    let cell_path = cell_toml(&dir.0);
+    let cell_path = cell_toml(&dir.0, &[]);
     let table_path = dir.0.join("T.pmct");
 
     let plan = Command::new(pmc())
@@ -288,32 +237,6 @@ fn check_monitor_lines(text: &str, s: &serde_json::Value) {
     }
 }
 
-/// Receivers registered on the bus: entry lines of the kernel's receive lists (not their
-/// "(vcan0: no entry)" lines).
-fn can_receivers() -> usize {
-    ["/proc/net/can/rcvlist_all", "/proc/net/can/rcvlist_fil"]
-        .iter()
-        .filter_map(|p| std::fs::read_to_string(p).ok())
-        .map(|t| {
-            t.lines()
-                .filter(|l| l.trim_start().starts_with(IFACE))
-                .count()
-        })
-        .sum()
-}
-
-/// Waits until `more` receivers beyond `before` are registered on the bus (a process opened
-/// its socket), at most 10 s.
-fn wait_receivers(before: usize, more: usize, what: &str) {
-    for _ in 0..1000 {
-        if can_receivers() >= before + more {
-            return;
-        }
-        std::thread::sleep(std::time::Duration::from_millis(10));
-    }
-    panic!("{what} did not open its CAN socket within 10 s");
-}
-
 /// `pmc record --can` on a real bus: every standard frame on vcan0 is in the MCAP file's
 /// `/pmc/can` channel, in order and byte for byte as candump saw them; remote and 29-bit frames
 /// are counted, not recorded.
@@ -322,7 +245,7 @@ fn wait_receivers(before: usize, more: usize, what: &str) {
 fn record_captures_every_frame_on_the_bus_as_candump_sees_it() {
     require_bus();
     let dir = TempDir::new("record-can");
-    let cell_path = cell_toml(&dir.0);
+    let cell_path = cell_toml(&dir.0, &[]);
     let out_path = dir.0.join("bus.mcap");
     let dump_path = dir.0.join("candump.log");
 

@@ -1,0 +1,152 @@
+//! Helpers every hil-test target shares (each `[[test]]` of hil-tests/ says `mod common;`): the
+//! bus guard, scratch folders, the 10 ms test cell, CAN receiver counts and a test table.
+
+#![allow(dead_code)] // each target uses its own subset
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use peppermill::{LookupTable, NodeId, PmcConfig, TableHeader, TableMethod, TableRecord};
+
+/// The bus the hil-tests run on (hil-tests/uml/run.sh creates it).
+pub const IFACE: &str = "vcan0";
+/// The test cells' period: a loaded single-CPU UML guest keeps 10 ms, not the shipped 2 ms.
+pub const PERIOD_US: u32 = 10_000;
+
+/// The repository.
+pub fn manifest() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The bus kind (`host` or `uml`); fails loudly unless run through hil-tests/uml/run.sh (or on
+/// a host with vcan0): on the bus, hil-tests cannot be skipped.
+pub fn require_bus() -> String {
+    match std::env::var("PMC_HIL_BUS") {
+        Ok(b) if !b.is_empty() => b,
+        _ => panic!(
+            "PMC_HIL_BUS is not set: this hil-test needs a real SocketCAN vcan0. Run it as \
+             `PMC_HIL_TARGETS={} hil-tests/run-hil.sh` (docs/hil.md)",
+            env!("CARGO_CRATE_NAME")
+        ),
+    }
+}
+
+/// A scratch folder, removed when dropped.
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    /// `$TMPDIR/pmc-<target>-<pid>-<name>`, empty.
+    pub fn new(name: &str) -> Self {
+        let d = std::env::temp_dir().join(format!(
+            "pmc-{}-{}-{name}",
+            env!("CARGO_CRATE_NAME"),
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(&d).unwrap();
+        Self(d)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// The shipped cell at [`PERIOD_US`] with limits a loaded single-CPU guest cannot trip by
+/// accident (heartbeat timeout 3 s, 50 missed TPDOs, 1000 failed or skipped periods; the
+/// tests of those limits set them back through `overrides`), on [`IFACE`], then `overrides`
+/// (`key = value` lines replacing the line of that key). Written to `dir/cell.toml`.
+pub fn cell_toml(dir: &Path, overrides: &[(&str, &str)]) -> PathBuf {
+    let mut text = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
+    let period = PERIOD_US.to_string();
+    let iface = format!("\"{IFACE}\"");
+    let base: [(&str, &str); 6] = [
+        ("period-us", &period),
+        ("heartbeat-consumer-timeout-ms", "3000"),
+        ("missed-tpdo-limit", "50"),
+        ("tx-fail-limit", "1000"),
+        ("skipped-cycle-limit", "1000"),
+        ("interface", &iface),
+    ];
+    for (key, value) in base.iter().chain(overrides) {
+        let mut lines: Vec<String> = text.lines().map(String::from).collect();
+        let at = lines
+            .iter()
+            .position(|l| l.starts_with(&format!("{key} =")))
+            .unwrap_or_else(|| panic!("cell.toml has no key {key}"));
+        lines[at] = format!("{key} = {value}");
+        text = lines.join("\n") + "\n";
+    }
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Receivers registered on [`IFACE`]: entry lines of the kernel's receive lists (their
+/// "(vcan0: no entry)" lines name the interface too and are not counted).
+pub fn can_receivers() -> usize {
+    ["/proc/net/can/rcvlist_all", "/proc/net/can/rcvlist_fil"]
+        .iter()
+        .filter_map(|p| std::fs::read_to_string(p).ok())
+        .map(|t| {
+            t.lines()
+                .filter(|l| l.split_whitespace().next() == Some(IFACE))
+                .count()
+        })
+        .sum()
+}
+
+/// Waits until `more` receivers beyond `before` are on the bus (a process opened its socket);
+/// fails after 10 s naming `what`.
+pub fn wait_receivers(before: usize, more: usize, what: &str) {
+    let t0 = Instant::now();
+    while can_receivers() < before + more {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "{what} did not open its CAN socket within 10 s"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// `n` samples 10 ms apart starting at rest at `start`, motor `j` swinging `amp (j + 1)` rad.
+pub fn wave(table_id: u64, start: [f64; 4], amp: f64, n: usize) -> LookupTable {
+    let robot = PmcConfig::load(&manifest().join("rt-config/pmc.toml")).unwrap();
+    let h = 0.01;
+    let cycle = n as f64 * h;
+    let w = std::f64::consts::TAU / cycle;
+    let records = (0..n)
+        .map(|k| {
+            let t = k as f64 * h;
+            let mut r = TableRecord {
+                t_s: t,
+                psi: start,
+                psi_dot: [0.0; 4],
+                tau_ff: [0.0; 4],
+            };
+            for j in 0..4 {
+                let a = amp * (j as f64 + 1.0);
+                r.psi[j] += a * (1.0 - (w * t).cos());
+                r.psi_dot[j] = a * w * (w * t).sin();
+                r.tau_ff[j] = 0.5 + 0.3 * (w * t).sin() - 0.1 * j as f64;
+            }
+            r
+        })
+        .collect();
+    let header = TableHeader {
+        method: TableMethod::Heuristic,
+        model_hash: robot.robot.model_hash(),
+        frequency_hz: 1.0 / cycle,
+        cycle_time_s: cycle,
+        sample_period_s: h,
+        table_id,
+    };
+    LookupTable::new(header, records).unwrap()
+}
+
+/// Node `n`.
+pub fn node(n: u8) -> NodeId {
+    NodeId::new(n).unwrap()
+}
