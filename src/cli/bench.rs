@@ -38,8 +38,9 @@ use crate::ipc::{
 };
 use crate::rt::{
     CanPort, Clock, CycleConfig, CycleState, LoopControl, LoopSummary, MonotonicClock, TableOffer,
-    TelemetrySink, TelemetrySinkError, pin_current_thread, prepare_rt_thread, run_loop,
-    run_telemetry_publisher, set_current_thread_fifo, table_mailbox, telemetry_queue,
+    TelemetrySink, TelemetrySinkError, keep_current_thread_off, pin_current_thread,
+    prepare_rt_thread, run_loop, run_telemetry_publisher, set_current_thread_fifo, table_mailbox,
+    telemetry_queue,
 };
 use crate::schedule::{Method, PlanRequest, plan_adept};
 use crate::table::{LookupTable, read_file};
@@ -684,6 +685,10 @@ fn executor_slice(
         let ipc = std::thread::Builder::new()
             .name("pmc-ipc".into())
             .spawn_scoped(s, || {
+                // As the executor's pmc-ipc thread: off the RT thread's CPU.
+                if let Err(e) = keep_current_thread_off(cell.rt.cpu) {
+                    eprintln!("warning: the publishing thread stays on every CPU ({e})");
+                }
                 run_telemetry_publisher(
                     consumer,
                     &mut sink,

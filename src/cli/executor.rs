@@ -20,8 +20,8 @@ use crate::rt::{
     Clock, CycleConfig, CycleState, LastSampleSink, LoopControl, LoopSummary, MonotonicClock,
     StartupSettings, SwitchRefusal, TableOffer, TableOutcome, TableSender, TelemetryConsumer,
     TelemetryDrainStats, TelemetrySink, TelemetrySinkError, drain_telemetry,
-    install_stop_signal_handlers, prepare_rt_thread, run_loop, start_drives, stop_drives,
-    stop_signal_flag, table_mailbox, telemetry_queue,
+    install_stop_signal_handlers, keep_current_thread_off, prepare_rt_thread, run_loop,
+    start_drives, stop_drives, stop_signal_flag, table_mailbox, telemetry_queue,
 };
 use crate::table::read_file;
 
@@ -136,6 +136,11 @@ pub(super) fn run(args: &ExecutorArgs) -> anyhow::Result<()> {
         let non_rt = std::thread::Builder::new()
             .name("pmc-ipc".into())
             .spawn_scoped(s, || {
+                // Off the RT thread's CPU: its system calls (iceoryx2, allocation) would
+                // otherwise run in the kernel where the RT thread wakes (docs/rt.md).
+                if let Err(e) = keep_current_thread_off(cell.rt.cpu) {
+                    eprintln!("warning: the non-RT thread stays on every CPU ({e})");
+                }
                 let mut t = NonRt {
                     sender: &mut sender,
                     ipc,

@@ -33,8 +33,8 @@ pub use handoff::{
     SwitchRefusal, TableOffer, TableOutcome, TableReceiver, TableSender, table_mailbox,
 };
 pub use os::{
-    OsError, install_stop_signal_handlers, lock_all_memory, pin_current_thread,
-    set_current_thread_fifo, stop_signal_flag,
+    OsError, install_stop_signal_handlers, keep_current_thread_off, lock_all_memory,
+    pin_current_thread, set_current_thread_fifo, stop_signal_flag,
 };
 pub use port::CanPort;
 pub use runner::{

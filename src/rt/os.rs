@@ -96,6 +96,41 @@ pub fn set_current_thread_fifo(priority: u8) -> Result<(), OsError> {
     }
 }
 
+/// Keeps the calling thread off CPU `cpu` (the RT thread's, `rt.cpu`): its affinity becomes
+/// the CPUs it may run on now, less `cpu`. Returns whether it changed anything: nothing
+/// changes if the thread is off `cpu` already, or if no other CPU would be left (a one-CPU
+/// machine).
+pub fn keep_current_thread_off(cpu: u16) -> Result<bool, OsError> {
+    let err = |call, errno| OsError { call, errno };
+    if usize::from(cpu) >= libc::CPU_SETSIZE as usize {
+        return Ok(false);
+    }
+    let size = core::mem::size_of::<libc::cpu_set_t>();
+    // SAFETY: cpu_set_t is a plain bit array, for which all-zero is the valid empty set.
+    let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+    // SAFETY: pid 0 is the calling thread; `set` is a writable cpu_set_t of the size passed.
+    if unsafe { libc::sched_getaffinity(0, size, &mut set) } != 0 {
+        return Err(err("sched_getaffinity", last_errno()));
+    }
+    // SAFETY: `cpu` < CPU_SETSIZE (checked above): CPU_ISSET, CPU_CLR and CPU_COUNT stay
+    // inside `set`.
+    let others = unsafe {
+        if !libc::CPU_ISSET(usize::from(cpu), &set) {
+            return Ok(false);
+        }
+        libc::CPU_CLR(usize::from(cpu), &mut set);
+        libc::CPU_COUNT(&set)
+    };
+    if others == 0 {
+        return Ok(false);
+    }
+    // SAFETY: pid 0 is the calling thread; `set` is a valid cpu_set_t of the size passed.
+    if unsafe { libc::sched_setaffinity(0, size, &set) } != 0 {
+        return Err(err("sched_setaffinity", last_errno()));
+    }
+    Ok(true)
+}
+
 /// Pins the calling thread to CPU `cpu`.
 pub fn pin_current_thread(cpu: u16) -> Result<(), OsError> {
     let err = |errno| OsError {
@@ -176,6 +211,41 @@ pub fn stop_signal_flag() -> &'static AtomicBool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The CPUs the calling thread may run on.
+    fn allowed_cpus() -> Vec<usize> {
+        // SAFETY: cpu_set_t is a plain bit array, for which all-zero is the valid empty set.
+        let mut set: libc::cpu_set_t = unsafe { core::mem::zeroed() };
+        let size = core::mem::size_of::<libc::cpu_set_t>();
+        // SAFETY: pid 0 is the calling thread; `set` is a writable cpu_set_t of that size.
+        assert_eq!(unsafe { libc::sched_getaffinity(0, size, &mut set) }, 0);
+        (0..libc::CPU_SETSIZE as usize)
+            // SAFETY: c < CPU_SETSIZE: CPU_ISSET reads inside `set`.
+            .filter(|&c| unsafe { libc::CPU_ISSET(c, &set) })
+            .collect()
+    }
+
+    #[test]
+    fn a_thread_kept_off_a_cpu_runs_on_the_others_only() {
+        std::thread::spawn(|| {
+            let before = allowed_cpus();
+            let cpu = before[0];
+            let changed = keep_current_thread_off(cpu as u16).unwrap();
+            let after = allowed_cpus();
+            if before.len() > 1 {
+                assert!(changed);
+                assert_eq!(after, before[1..].to_vec());
+                // Already off: nothing to change.
+                assert!(!keep_current_thread_off(cpu as u16).unwrap());
+            } else {
+                // One CPU: the thread keeps it.
+                assert!(!changed);
+                assert_eq!(after, before);
+            }
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn monotonic_clock_advances_and_absolute_sleep_waits() {
