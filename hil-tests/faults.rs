@@ -75,8 +75,9 @@ impl Candump {
     fn start(dir: &Path) -> Self {
         let path = dir.join("candump.log");
         let before = can_receivers();
+        // A 1 MiB receive buffer: a loaded guest must not drop frames before candump reads.
         let child = Command::new("candump")
-            .args(["-L", IFACE])
+            .args(["-L", "-r", "1048576", IFACE])
             .stdout(std::fs::File::create(&path).unwrap())
             .stderr(Stdio::null())
             .spawn()

@@ -228,8 +228,10 @@ impl Reference {
         let flag = Arc::clone(&stop);
         let count = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let counter = Arc::clone(&count);
+        let (opened_tx, opened) = std::sync::mpsc::channel();
         let thread = thread::spawn(move || {
             let mut sub = TelemetrySubscriber::open(IFACE).expect("subscribe");
+            let _ = opened_tx.send(());
             let mut seen = Vec::new();
             while !flag.load(Ordering::Relaxed) {
                 while let Some(s) = sub.try_recv() {
@@ -246,6 +248,10 @@ impl Reference {
             }
             (seen, sub.receive_errors())
         });
+        // Its node exists before anyone takes a snapshot of the node directories.
+        opened
+            .recv_timeout(Duration::from_secs(10))
+            .expect("the reference subscriber opens within 10 s");
         Self {
             stop,
             count,
