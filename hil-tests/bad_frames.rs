@@ -36,8 +36,7 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use peppermill::{CanBus, CanFrame, CanIoError, InterfaceName, LookupTable, PmcConfig};
-use peppermill::{TableHeader, TableMethod, TableRecord, write_file};
+use peppermill::{CanBus, CanFrame, CanIoError, InterfaceName, LookupTable, write_file};
 
 const COUNTS_PER_REV: f64 = 131_072.0;
 const RATED_NM: f64 = 1.3;
@@ -51,37 +50,7 @@ const CANGEN_FRAMES: usize = 60;
 
 /// 20 samples 10 ms apart at rest at `START`, motor `j` swinging `0.25 (j + 1)` rad.
 fn table() -> LookupTable {
-    let robot = PmcConfig::load(&manifest().join("rt-config/pmc.toml")).unwrap();
-    let (n, h) = (20, 0.01);
-    let cycle = n as f64 * h;
-    let w = std::f64::consts::TAU / cycle;
-    let records = (0..n)
-        .map(|k| {
-            let t = k as f64 * h;
-            let mut r = TableRecord {
-                t_s: t,
-                psi: START,
-                psi_dot: [0.0; 4],
-                tau_ff: [0.0; 4],
-            };
-            for j in 0..4 {
-                let a = 0.25 * (j as f64 + 1.0);
-                r.psi[j] += a * (1.0 - (w * t).cos());
-                r.psi_dot[j] = a * w * (w * t).sin();
-                r.tau_ff[j] = 0.5 + 0.3 * (w * t).sin() - 0.1 * j as f64;
-            }
-            r
-        })
-        .collect();
-    let header = TableHeader {
-        method: TableMethod::Heuristic,
-        model_hash: robot.robot.model_hash(),
-        frequency_hz: 1.0 / cycle,
-        cycle_time_s: cycle,
-        sample_period_s: h,
-        table_id: 0xBADF,
-    };
-    LookupTable::new(header, records).unwrap()
+    wave(0xBADF, START, 0.25, 20)
 }
 
 /// xorshift64*: the flood is random but the same on every run.

@@ -32,8 +32,7 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use peppermill::{
-    LookupTable, PmcConfig, TELEMETRY_BUFFER_SAMPLES, TableHeader, TableMethod, TableRecord,
-    TelemetrySubscriber, ipc_root_dir, write_file,
+    LookupTable, TELEMETRY_BUFFER_SAMPLES, TelemetrySubscriber, ipc_root_dir, write_file,
 };
 
 /// Ticks of one cycle of every table here: 20 samples 10 ms apart.
@@ -44,37 +43,7 @@ const SAFETY: Duration = Duration::from_secs(60);
 
 /// 20 samples 10 ms apart starting at rest at START, motor `j` swinging `amp (j + 1)` rad.
 fn wave(table_id: u64, amp: f64) -> LookupTable {
-    let robot = PmcConfig::load(&manifest().join("rt-config/pmc.toml")).unwrap();
-    let (h, n) = (0.01, CYCLE_TICKS as usize);
-    let cycle = n as f64 * h;
-    let w = std::f64::consts::TAU / cycle;
-    let records = (0..n)
-        .map(|k| {
-            let t = k as f64 * h;
-            let mut r = TableRecord {
-                t_s: t,
-                psi: START,
-                psi_dot: [0.0; 4],
-                tau_ff: [0.0; 4],
-            };
-            for j in 0..4 {
-                let a = amp * (j as f64 + 1.0);
-                r.psi[j] += a * (1.0 - (w * t).cos());
-                r.psi_dot[j] = a * w * (w * t).sin();
-                r.tau_ff[j] = 0.5 + 0.3 * (w * t).sin() - 0.1 * j as f64;
-            }
-            r
-        })
-        .collect();
-    let header = TableHeader {
-        method: TableMethod::Heuristic,
-        model_hash: robot.robot.model_hash(),
-        frequency_hz: 1.0 / cycle,
-        cycle_time_s: cycle,
-        sample_period_s: h,
-        table_id,
-    };
-    LookupTable::new(header, records).unwrap()
+    common::wave(table_id, START, amp, CYCLE_TICKS as usize)
 }
 
 fn save(dir: &Path, name: &str, table: &LookupTable) -> PathBuf {
