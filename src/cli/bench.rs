@@ -103,9 +103,8 @@ pub struct ProbeArgs {
     pub cpu: Option<u16>,
 }
 
-/// How often the publishing thread drains the telemetry queue: the executor's `pmc-ipc` period
-/// (`NON_RT_POLL_NS` in src/cli/executor.rs).
-const DRAIN_POLL_US: u64 = 2_000;
+/// How often the publishing thread drains the telemetry queue: the executor's `pmc-ipc` period.
+const DRAIN_POLL_US: u64 = super::executor::NON_RT_POLL_NS / 1000;
 
 /// How often the probe polls its subscriber, us (its share of the measured latency).
 const PROBE_POLL_US: u64 = 50;

@@ -50,8 +50,9 @@ pub struct ExecutorArgs {
     pub no_ipc: bool,
 }
 
-/// How often the non-RT thread drains the telemetry and polls for tables.
-const NON_RT_POLL_NS: u64 = 2_000_000;
+/// How often the non-RT thread drains the telemetry and polls for tables (`pmc bench rt`'s
+/// publishing thread uses the same period).
+pub(super) const NON_RT_POLL_NS: u64 = 2_000_000;
 
 /// How long an offer may wait for the RT thread's decision at least (ns); longer when the
 /// current table's cycle is long (a switch waits for its boundary).
