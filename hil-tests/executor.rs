@@ -225,36 +225,6 @@ impl Drop for Candump {
     }
 }
 
-/// `pmc drive-sim` on vcan0 at the table's start pose, with `extra` fault switches; killed
-/// (our child) when dropped.
-struct DriveSim(std::process::Child);
-
-impl DriveSim {
-    fn start(cell: &Path, table: &Path, extra: &[&str]) -> Self {
-        let child = Command::new(env!("CARGO_BIN_EXE_pmc"))
-            .args(["drive-sim", "--cell"])
-            .arg(cell)
-            .args(["--iface", IFACE, "--start-at-table"])
-            .arg(table)
-            .args(extra)
-            .current_dir(manifest())
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("pmc drive-sim runs");
-        // Its boot-up goes out at once; the executor waits for heartbeats anyway.
-        std::thread::sleep(Duration::from_millis(300));
-        Self(child)
-    }
-}
-
-impl Drop for DriveSim {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 fn executor(cell: &Path, table: &Path, cycles: u64) -> std::process::Output {
     let out = Command::new(env!("CARGO_BIN_EXE_pmc"))
         .args(["executor", "--cell"])

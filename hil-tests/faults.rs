@@ -198,35 +198,6 @@ fn check_orderly_stop(dump: &[Dumped], ticks: &[WireTick], k: usize) {
 
 // --- Processes -------------------------------------------------------------------------------
 
-/// `pmc drive-sim` on vcan0 at the table's start pose with `extra` fault switches; killed (our
-/// child) when dropped.
-struct DriveSim(Child);
-
-impl DriveSim {
-    fn start(cell: &Path, table: &Path, extra: &[&str]) -> Self {
-        let child = Command::new(pmc())
-            .args(["drive-sim", "--cell"])
-            .arg(cell)
-            .args(["--iface", IFACE, "--start-at-table"])
-            .arg(table)
-            .args(extra)
-            .current_dir(manifest())
-            .stdout(Stdio::null())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("pmc drive-sim runs");
-        std::thread::sleep(Duration::from_millis(300));
-        Self(child)
-    }
-}
-
-impl Drop for DriveSim {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// `pmc executor` on vcan0 streaming `table`, `--cycles` if given, extra args.
 fn spawn_executor(cell: &Path, table: &Path, cycles: Option<u64>, extra: &[&str]) -> Child {
     let mut c = Command::new(pmc());

@@ -150,3 +150,33 @@ pub fn wave(table_id: u64, start: [f64; 4], amp: f64, n: usize) -> LookupTable {
 pub fn node(n: u8) -> NodeId {
     NodeId::new(n).unwrap()
 }
+
+/// `pmc drive-sim` on [`IFACE`] for `cell`, powered on at `table`'s first sample, with `extra`
+/// switches; killed when dropped.
+pub struct DriveSim(pub std::process::Child);
+
+impl DriveSim {
+    /// Starts it and gives its boot-up a moment (the executor waits for heartbeats anyway).
+    pub fn start(cell: &Path, table: &Path, extra: &[&str]) -> Self {
+        let child = std::process::Command::new(env!("CARGO_BIN_EXE_pmc"))
+            .args(["drive-sim", "--cell"])
+            .arg(cell)
+            .args(["--iface", IFACE, "--start-at-table"])
+            .arg(table)
+            .args(extra)
+            .current_dir(manifest())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::inherit())
+            .spawn()
+            .expect("pmc drive-sim runs");
+        std::thread::sleep(Duration::from_millis(300));
+        Self(child)
+    }
+}
+
+impl Drop for DriveSim {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
