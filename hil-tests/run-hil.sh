@@ -31,14 +31,30 @@ fi
 
 # The binaries find `pmc` through CARGO_BIN_EXE_pmc at compile time; tell them the absolute
 # path of this build too, for tests that spawn it by name.
+# Limits: each test binary PMC_HIL_BINARY_TIMEOUT seconds (default 300; the longest takes about
+# 90 s), the whole guest that times the number of binaries plus a minute to boot and stop.
+PER_BINARY_S="${PMC_HIL_BINARY_TIMEOUT:-300}"
+[[ "$PER_BINARY_S" =~ ^[0-9]+$ && "$PER_BINARY_S" -gt 0 ]] || {
+  echo "run-hil.sh: PMC_HIL_BINARY_TIMEOUT must be a positive number of seconds, not '$PER_BINARY_S'" >&2
+  exit 1
+}
+export PMC_UML_TIMEOUT="${PMC_UML_TIMEOUT:-$((PER_BINARY_S * ${#bins[@]} + 60))}"
+
 export PMC_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/pmc"
 inner=$(mktemp "${TMPDIR:-/var/tmp}/pmc-hil.XXXXXX.sh")
 trap 'rm -f "$inner"' EXIT
 {
   echo 'set -u; status=0'
   echo 'echo "hil: bus ${PMC_HIL_BUS:-none}"'
+  # Each binary under its own limit (timeout signals its whole process group: the test and
+  # every executor, drive-sim or candump it started), so a hang fails that binary, names it,
+  # and leaves the bus and the guest's time to the others.
   for b in "${bins[@]}"; do
-    printf 'echo "=== %s"; %q --ignored --test-threads=1 || status=1\n' "$(basename "$b")" "$b"
+    printf 'echo "=== %s"; timeout --kill-after=10 %d %q --ignored --test-threads=1; rc=$?\n' \
+      "$(basename "$b")" "$PER_BINARY_S" "$b"
+    printf 'if [ $rc -eq 124 ] || [ $rc -eq 137 ]; then echo "run-hil.sh: %s did not finish within %d s (PMC_HIL_BINARY_TIMEOUT), stopped" >&2; fi\n' \
+      "$(basename "$b")" "$PER_BINARY_S"
+    echo '[ $rc -eq 0 ] || status=1'
   done
   echo 'exit $status'
 } >"$inner"
