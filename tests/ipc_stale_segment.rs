@@ -97,18 +97,22 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
     .unwrap();
 
     // This process plays the executor; a thread polls its server and reports each request's
-    // table id; it answers only when told to (the first request is never answered).
+    // table id; it answers only when told to (the first request is never answered), and ends
+    // when `answer_tx` is dropped.
     let (request_tx, request_rx) = mpsc::channel::<u64>();
     let (answer_tx, answer_rx) = mpsc::channel::<()>();
     let (ready_tx, ready_rx) = mpsc::channel::<()>();
     let server_cell = cell.clone();
-    thread::spawn(move || {
+    let server = thread::spawn(move || {
         let mut server = TableServer::open(&server_cell).unwrap();
         ready_tx.send(()).unwrap();
         let mut answer = false;
         loop {
-            if answer_rx.try_recv().is_ok() {
-                answer = true;
+            match answer_rx.try_recv() {
+                Ok(()) => answer = true,
+                // The test is over: drop the server (its node goes with it).
+                Err(mpsc::TryRecvError::Disconnected) => return,
+                Err(mpsc::TryRecvError::Empty) => {}
             }
             if let Some((id, decoded)) = server.poll() {
                 let table_id = decoded.unwrap().header().table_id;
@@ -165,7 +169,7 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
     assert!(stdout.contains("accepted by the executor"), "{stdout}");
     // The dead planner's node was removed, nothing failed, and its segments are gone.
     assert!(
-        stderr.contains("node ready (1 dead nodes cleaned, 0 failed)"),
+        stderr.contains("node ready (1 dead nodes cleaned, 0 failed, "),
         "{stderr}"
     );
     for name in &left {
@@ -175,5 +179,7 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
             segments()
         );
     }
+    drop(answer_tx);
+    server.join().unwrap();
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -234,10 +234,11 @@ impl Ipc {
             telemetry.service_name()
         );
         let cleanup = server.cleanup();
-        if cleanup.removed > 0 || cleanup.failed > 0 {
+        if cleanup.removed > 0 || cleanup.failed > 0 || cleanup.abandoned > 0 {
             eprintln!(
-                "iceoryx2: removed the resources of {} dead node(s) ({} could not be removed)",
-                cleanup.removed, cleanup.failed
+                "iceoryx2: removed the resources of {} dead node(s) ({} could not be removed) and \
+                 {} abandoned node folder(s)",
+                cleanup.removed, cleanup.failed, cleanup.abandoned
             );
         }
         Ok(Self { server, telemetry })

@@ -12,6 +12,7 @@
 //! `table_service.rs` and `telemetry_service.rs` are the edge that touches shared memory.
 
 mod node;
+mod reap;
 mod table;
 mod table_service;
 mod telemetry;

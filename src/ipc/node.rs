@@ -5,6 +5,7 @@
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::prelude::{Config, Node, NodeBuilder, NodeName, ServiceName, ipc_threadsafe};
 
+use super::reap::reap_abandoned_nodes;
 use crate::config::CellConfig;
 
 /// The iceoryx2 service variant of every pmc port: inter-process, and `Send` so that a port
@@ -79,6 +80,10 @@ pub struct IpcCleanup {
     /// Dead nodes that could not be removed (owned by another user, or being removed by another
     /// process at the same moment).
     pub failed: u64,
+    /// Folders of nodes whose process died inside iceoryx2's node creation, which iceoryx2 0.10
+    /// never removes; pmc removes them after iceoryx2's clean-up (docs/ipc.md, "Abandoned node
+    /// folders").
+    pub abandoned: u64,
 }
 
 /// A user, as messages name it: `user pmc (uid 1000)`, or `uid 1000` without a name.
@@ -297,9 +302,23 @@ pub(crate) fn open_node(
         .map_err(fail)?;
     check_ipc_dir(&dir).map_err(access)?;
     let state = node.try_cleanup_dead_nodes();
+    // Only where our own id decodes to our pid do the pids in other ids mean processes we can
+    // look up (reap.rs).
+    let abandoned = match node
+        .id()
+        .pid::<PmcService>()
+        .map(|p| u32::try_from(p.value()))
+    {
+        Ok(Ok(own_pid)) => {
+            let nodes = format!("{dir}{}", config.global.node.directory);
+            reap_abandoned_nodes(std::path::Path::new(&nodes), own_pid)
+        }
+        _ => 0,
+    };
     let cleanup = IpcCleanup {
         removed: state.cleanups,
         failed: state.failed_cleanups,
+        abandoned,
     };
     Ok((node, cleanup))
 }
