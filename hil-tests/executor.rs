@@ -16,15 +16,13 @@
 mod common;
 use common::*;
 
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use peppermill::{
-    CanBus, CanFrame, CanIoError, CanMessage, Cia402State, Heartbeat, InterfaceName, LookupTable,
-    Nmt, NmtCommand, NmtState, Rpdo1, SdoExpedited, SdoRequest, SdoResponse, Tpdo1, decode_frame,
+    CanFrame, CanMessage, LookupTable, Nmt, NmtCommand, Rpdo1, SdoRequest, decode_frame,
     startup_sdo_writes, write_file,
 };
 
@@ -40,189 +38,6 @@ fn table() -> LookupTable {
 
 fn counts(psi_rad: f64) -> i32 {
     (psi_rad * COUNTS_PER_REV / std::f64::consts::TAU).round() as i32
-}
-
-/// Four CiA 402 drives, nodes 1..4, as docs/can-protocol.md describes them.
-struct Peer {
-    bus: CanBus,
-    nmt: [NmtState; 4],
-    state: [Cia402State; 4],
-    prev_cw: [u16; 4],
-    pending: [Option<Rpdo1>; 4],
-    position: [i32; 4],
-    torque: [i16; 4],
-    log: Vec<CanFrame>,
-}
-
-impl Peer {
-    fn new(position: [i32; 4]) -> Self {
-        let bus = CanBus::open(InterfaceName::new(IFACE).unwrap(), false).expect("open vcan0");
-        bus.set_read_timeout(Some(Duration::from_millis(5)))
-            .unwrap();
-        Self {
-            bus,
-            nmt: [NmtState::PreOperational; 4],
-            state: [Cia402State::SwitchOnDisabled; 4],
-            prev_cw: [0; 4],
-            pending: [None; 4],
-            position,
-            torque: [0; 4],
-            log: Vec::new(),
-        }
-    }
-
-    fn send(&self, f: &CanFrame) {
-        self.bus.write(f).expect("peer write");
-    }
-
-    fn heartbeat(&self, j: usize, state: NmtState) {
-        self.send(&Heartbeat { state }.encode(node(j as u8 + 1)));
-    }
-
-    fn run(mut self, stop: &AtomicBool) -> Vec<CanFrame> {
-        for j in 0..4 {
-            self.heartbeat(j, NmtState::BootUp);
-        }
-        let mut last_hb = Instant::now();
-        while !stop.load(Ordering::Relaxed) {
-            if last_hb.elapsed() >= Duration::from_millis(100) {
-                for j in 0..4 {
-                    self.heartbeat(j, self.nmt[j]);
-                }
-                last_hb = Instant::now();
-            }
-            match self.bus.read() {
-                Ok(f) => {
-                    self.log.push(f);
-                    self.handle(&f);
-                }
-                Err(CanIoError::WouldBlock | CanIoError::TimedOut) => {}
-                Err(e) => panic!("peer read: {e}"),
-            }
-        }
-        self.log
-    }
-
-    fn handle(&mut self, f: &CanFrame) {
-        match decode_frame(f) {
-            Ok(CanMessage::Nmt(Nmt { command, node: n })) => {
-                for j in 0..4 {
-                    if n.is_some_and(|n| n.get() != j as u8 + 1) {
-                        continue;
-                    }
-                    self.nmt[j] = match command {
-                        NmtCommand::Start => NmtState::Operational,
-                        NmtCommand::Stop => NmtState::Stopped,
-                        NmtCommand::EnterPreOperational => NmtState::PreOperational,
-                        NmtCommand::ResetNode | NmtCommand::ResetCommunication => {
-                            self.heartbeat(j, NmtState::BootUp);
-                            NmtState::PreOperational
-                        }
-                    };
-                }
-            }
-            Ok(CanMessage::SdoRequest(n, req)) => {
-                let j = usize::from(n.get() - 1);
-                let resp = match req {
-                    SdoRequest::Download(w) => SdoResponse::Download {
-                        index: w.index(),
-                        subindex: w.subindex(),
-                    },
-                    SdoRequest::Upload { index, subindex } => SdoResponse::Upload(
-                        SdoExpedited::u32(index, subindex, self.position[j] as u32),
-                    ),
-                    SdoRequest::Abort(_) => return,
-                };
-                self.send(&resp.encode(n));
-            }
-            Ok(CanMessage::Rpdo1(n, r)) => self.pending[usize::from(n.get() - 1)] = Some(r),
-            Ok(CanMessage::Sync) => {
-                for j in 0..4 {
-                    if self.nmt[j] != NmtState::Operational {
-                        continue;
-                    }
-                    if let Some(r) = self.pending[j].take() {
-                        self.state[j] =
-                            self.state[j].on_controlword(r.controlword, self.prev_cw[j]);
-                        self.prev_cw[j] = r.controlword;
-                        if self.state[j] == Cia402State::OperationEnabled {
-                            self.position[j] = r.target_position_counts;
-                            self.torque[j] = r.torque_offset_permille;
-                        }
-                    }
-                    let t = Tpdo1 {
-                        statusword: self.state[j].statusword_bits() | 0x0200,
-                        position_actual_counts: self.position[j],
-                        torque_actual_permille: self.torque[j],
-                    };
-                    self.send(&t.encode(node(j as u8 + 1)));
-                }
-            }
-            _ => {}
-        }
-    }
-}
-
-/// `candump -L` lines of classic frames: (id, payload bytes), parsed without the crate.
-fn parse_candump(path: &Path) -> Vec<(u16, Vec<u8>)> {
-    let file = std::fs::File::open(path).unwrap();
-    std::io::BufReader::new(file)
-        .lines()
-        .map(|l| l.unwrap())
-        .filter(|l| !l.trim().is_empty())
-        .map(|l| {
-            // "(1700000000.123456) vcan0 201#0F00000001000F01"
-            let frame = l
-                .split_whitespace()
-                .nth(2)
-                .unwrap_or_else(|| panic!("line {l:?}"));
-            let (id, data) = frame.split_once('#').unwrap();
-            let bytes = (0..data.len() / 2)
-                .map(|i| u8::from_str_radix(&data[2 * i..2 * i + 2], 16).unwrap())
-                .collect();
-            (u16::from_str_radix(id, 16).unwrap(), bytes)
-        })
-        .collect()
-}
-
-/// A running `candump -L` writing to a file; killed (it is our child) when dropped.
-struct Candump {
-    child: std::process::Child,
-    path: PathBuf,
-}
-
-impl Candump {
-    fn start(dir: &Path) -> Self {
-        let path = dir.join("candump.log");
-        let before = can_receivers();
-        // A 1 MiB receive buffer: a loaded guest must not drop frames before candump reads.
-        let child = Command::new("candump")
-            .args(["-L", "-r", "1048576", IFACE])
-            .stdout(std::fs::File::create(&path).unwrap())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("candump (can-utils) is needed by this hil-test");
-        // Wait until its socket is bound, so it sees the first frame.
-        let t0 = Instant::now();
-        while can_receivers() <= before && t0.elapsed() < Duration::from_secs(3) {
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        Self { child, path }
-    }
-
-    fn finish(mut self) -> Vec<(u16, Vec<u8>)> {
-        std::thread::sleep(Duration::from_millis(100));
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        parse_candump(&self.path)
-    }
-}
-
-impl Drop for Candump {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
 }
 
 fn executor(cell: &Path, table: &Path, cycles: u64) -> std::process::Output {
@@ -268,19 +83,19 @@ fn wire_rpdo(d: &[u8]) -> Wire {
 
 /// The executor's ticks in a candump log: checks each is RPDO1 to nodes 1..4 then SYNC, and
 /// returns the four RPDOs of each.
-fn wire_ticks(dump: &[(u16, Vec<u8>)]) -> Vec<[Wire; 4]> {
-    let ours: Vec<&(u16, Vec<u8>)> = dump
+fn wire_ticks(dump: &[Dumped]) -> Vec<[Wire; 4]> {
+    let ours: Vec<&Dumped> = dump
         .iter()
-        .filter(|(id, _)| *id == 0x080 || (0x201..=0x204).contains(id))
+        .filter(|(_, id, _)| *id == 0x080 || (0x201..=0x204).contains(id))
         .collect();
     assert_eq!(ours.len() % 5, 0, "whole ticks only on the wire");
     ours.chunks(5)
         .enumerate()
         .map(|(k, c)| {
-            let ids: Vec<u16> = c.iter().map(|(id, _)| *id).collect();
+            let ids: Vec<u16> = c.iter().map(|(_, id, _)| *id).collect();
             assert_eq!(ids, [0x201, 0x202, 0x203, 0x204, 0x080], "candump tick {k}");
-            assert!(c[4].1.is_empty(), "SYNC without data");
-            std::array::from_fn(|j| wire_rpdo(&c[j].1))
+            assert!(c[4].2.is_empty(), "SYNC without data");
+            std::array::from_fn(|j| wire_rpdo(&c[j].2))
         })
         .collect()
 }
@@ -341,9 +156,10 @@ fn executor_streams_a_table_to_scripted_drives_and_stops_in_order() {
     let dump = Candump::start(&dir.0);
 
     let stop = AtomicBool::new(false);
+    let syncs = AtomicU64::new(0);
     let (out, log) = std::thread::scope(|s| {
-        let peer = Peer::new(start_counts);
-        let h = s.spawn(|| peer.run(&stop));
+        let drives = ScriptedDrives::new(start_counts);
+        let h = s.spawn(|| drives.run(&stop, &syncs));
         std::thread::sleep(Duration::from_millis(150));
         let out = Command::new(env!("CARGO_BIN_EXE_pmc"))
             .args(["executor", "--cell"])
@@ -496,10 +312,10 @@ fn executor_streams_a_table_to_scripted_drives_and_stops_in_order() {
     }
     assert_eq!(check_streamed(&wire, &table, misses), streamed.len() as u64);
     // The drives answered every SYNC with a TPDO1 each.
-    let syncs = dump.iter().filter(|(id, _)| *id == 0x080).count();
+    let syncs = dump.iter().filter(|(_, id, _)| *id == 0x080).count();
     let tpdos = dump
         .iter()
-        .filter(|(id, _)| (0x181..=0x184).contains(id))
+        .filter(|(_, id, _)| (0x181..=0x184).contains(id))
         .count();
     assert_eq!(tpdos, 4 * syncs);
 }
@@ -543,11 +359,11 @@ fn executor_streams_a_table_to_pmc_drive_sim() {
         );
     }
     // After the last SYNC: NMT Enter Pre-Operational to each drive, and no more SYNC.
-    let last_sync = dump.iter().rposition(|(id, _)| *id == 0x080).unwrap();
+    let last_sync = dump.iter().rposition(|(_, id, _)| *id == 0x080).unwrap();
     let nmt: Vec<&Vec<u8>> = dump[last_sync..]
         .iter()
-        .filter(|(id, _)| *id == 0x000)
-        .map(|(_, d)| d)
+        .filter(|(_, id, _)| *id == 0x000)
+        .map(|(_, _, d)| d)
         .collect();
     assert_eq!(
         nmt,
@@ -582,7 +398,7 @@ fn an_emcy_from_one_drive_quick_stops_all_four() {
     // On the wire: the EMCY of node 3, then quick stop (0x02) to all four, then disable (0x00).
     let emcy = dump
         .iter()
-        .position(|(id, d)| *id == 0x083 && d[..2] == [0x10, 0x23])
+        .position(|(_, id, d)| *id == 0x083 && d[..2] == [0x10, 0x23])
         .expect("candump shows node 3's EMCY");
     let after = wire_ticks(&dump[emcy..]);
     let first = after
@@ -753,19 +569,7 @@ fn sigterm_stops_the_drives_in_order() {
         .spawn()
         .expect("pmc executor runs");
     // Wait until it streams (the wire shows SYNCs), then SIGTERM our child by its pid.
-    let t0 = Instant::now();
-    while parse_candump(&dump.path)
-        .iter()
-        .filter(|(id, _)| *id == 0x080)
-        .count()
-        < 50
-    {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "the executor never streamed"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    dump.wait_syncs(50);
     let pid = exec.id().to_string();
     let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
     assert!(killed.success());
@@ -793,11 +597,11 @@ fn sigterm_stops_the_drives_in_order() {
             j + 1
         );
     }
-    let last_sync = dump.iter().rposition(|(id, _)| *id == 0x080).unwrap();
+    let last_sync = dump.iter().rposition(|(_, id, _)| *id == 0x080).unwrap();
     assert_eq!(
         dump[last_sync..]
             .iter()
-            .filter(|(id, d)| *id == 0 && d[0] == 0x80)
+            .filter(|(_, id, d)| *id == 0 && d[0] == 0x80)
             .count(),
         4,
         "NMT Enter Pre-Operational to each drive after the last SYNC"

@@ -13,17 +13,12 @@
 mod common;
 use common::*;
 
-use std::io::BufRead;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-use peppermill::{
-    CanBus, CanFrame, CanIoError, CanMessage, Cia402State, Heartbeat, InterfaceName, LookupTable,
-    Nmt, NmtCommand, NmtState, Rpdo1, SdoExpedited, SdoRequest, SdoResponse, Tpdo1, decode_frame,
-    write_file,
-};
+use peppermill::{CanBus, InterfaceName, LookupTable, SdoExpedited, SdoRequest, write_file};
 
 const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
 
@@ -38,90 +33,6 @@ fn write_table(dir: &Path, name: &str, t: &LookupTable) -> PathBuf {
 }
 
 // --- The bus capture -------------------------------------------------------------------------
-
-/// One `candump -L` line, parsed here without the crate: (timestamp s, id, data).
-type Dumped = (f64, u16, Vec<u8>);
-
-fn parse_candump(path: &Path) -> Vec<Dumped> {
-    let file = std::fs::File::open(path).unwrap();
-    std::io::BufReader::new(file)
-        .lines()
-        .map_while(Result::ok)
-        .filter(|l| l.starts_with('(') && l.contains('#'))
-        .filter_map(|l| {
-            // "(1700000000.123456) vcan0 201#0F00000001000F01"
-            let mut it = l.split_whitespace();
-            let ts = it
-                .next()?
-                .trim_matches(|c| c == '(' || c == ')')
-                .parse()
-                .ok()?;
-            let (id, data) = it.nth(1)?.split_once('#')?;
-            let bytes = (0..data.len() / 2)
-                .map(|i| u8::from_str_radix(&data[2 * i..2 * i + 2], 16).unwrap())
-                .collect();
-            Some((ts, u16::from_str_radix(id, 16).ok()?, bytes))
-        })
-        .collect()
-}
-
-/// A running `candump -L` writing to a file; killed (our child) when dropped.
-struct Candump {
-    child: Child,
-    path: PathBuf,
-}
-
-impl Candump {
-    fn start(dir: &Path) -> Self {
-        let path = dir.join("candump.log");
-        let before = can_receivers();
-        // A 1 MiB receive buffer: a loaded guest must not drop frames before candump reads.
-        let child = Command::new("candump")
-            .args(["-L", "-r", "1048576", IFACE])
-            .stdout(std::fs::File::create(&path).unwrap())
-            .stderr(Stdio::null())
-            .spawn()
-            .expect("candump (can-utils) is needed by this hil-test");
-        let t0 = Instant::now();
-        while can_receivers() <= before && t0.elapsed() < Duration::from_secs(3) {
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        Self { child, path }
-    }
-
-    fn syncs(&self) -> usize {
-        parse_candump(&self.path)
-            .iter()
-            .filter(|f| f.1 == 0x080)
-            .count()
-    }
-
-    /// Waits until the wire shows `n` SYNCs (the executor streams).
-    fn wait_syncs(&self, n: usize) {
-        let t0 = Instant::now();
-        while self.syncs() < n {
-            assert!(
-                t0.elapsed() < Duration::from_secs(30),
-                "the executor never sent {n} SYNCs"
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn finish(mut self) -> Vec<Dumped> {
-        std::thread::sleep(Duration::from_millis(100));
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-        parse_candump(&self.path)
-    }
-}
-
-impl Drop for Candump {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
 
 /// An executor tick on the wire: the index of its SYNC in the dump and its four controlwords.
 #[derive(Debug, Clone, Copy)]
@@ -273,6 +184,25 @@ fn deadline_misses(stdout: &str) -> u64 {
     summary_number(stdout, "deadline misses", "")
 }
 
+/// Checks that the executor stopped on a fault (exit 1) and named it with `reason`.
+fn assert_stopped_for(run: &Run, reason: &str) {
+    assert!(!run.ok, "a fault exits 1: {}", run.stdout);
+    assert!(run.stderr.contains(reason), "{}", run.stderr);
+}
+
+/// The executor streaming the wave to drive-sim on a `cell_toml` cell with `overrides`, with
+/// drive-sim's `fault` switches, until it stops by itself; returns the run and the wire.
+fn drive_sim_fault(name: &str, overrides: &[(&str, &str)], fault: &[&str]) -> (Run, Vec<Dumped>) {
+    let dir = TempDir::new(name);
+    let cell = cell_toml(&dir.0, overrides);
+    let table = write_table(&dir.0, "a", &wave(0xA, START, 0.25, 20));
+    let dump = Candump::start(&dir.0);
+    let sim = DriveSim::start(&cell, &table, fault);
+    let run = finish(spawn_executor(&cell, &table, None, &["--no-ipc"]));
+    drop(sim);
+    (run, dump.finish())
+}
+
 fn sh(script: &str) {
     let st = Command::new("sh").args(["-c", script]).status().unwrap();
     assert!(st.success(), "{script}: {st}");
@@ -301,126 +231,6 @@ impl Drop for RestoreBus {
     }
 }
 
-/// Four scripted CiA 402 drives (nodes 1..4) in this process, as docs/can-protocol.md
-/// describes them, that keep going through socket errors (the link going down and up, a full
-/// transmit queue): drive-sim ends on a read error, which would end the test's bus too.
-struct Peer {
-    bus: CanBus,
-    nmt: [NmtState; 4],
-    state: [Cia402State; 4],
-    prev_cw: [u16; 4],
-    pending: [Option<Rpdo1>; 4],
-    position: [i32; 4],
-}
-
-impl Peer {
-    fn new(table: &LookupTable) -> Self {
-        let bus = CanBus::open(InterfaceName::new(IFACE).unwrap(), false).expect("open vcan0");
-        bus.set_read_timeout(Some(Duration::from_millis(5)))
-            .unwrap();
-        let psi = table.records()[0].psi;
-        Self {
-            bus,
-            nmt: [NmtState::PreOperational; 4],
-            state: [Cia402State::SwitchOnDisabled; 4],
-            prev_cw: [0; 4],
-            pending: [None; 4],
-            position: std::array::from_fn(|j| {
-                (psi[j] * 131_072.0 / std::f64::consts::TAU).round() as i32
-            }),
-        }
-    }
-
-    fn send(&self, f: &CanFrame) {
-        let _ = self.bus.write(f); // errors are the fault under test
-    }
-
-    fn run(mut self, stop: &AtomicBool, syncs: &AtomicU64) {
-        for j in 0..4 {
-            self.send(
-                &Heartbeat {
-                    state: NmtState::BootUp,
-                }
-                .encode(node(j as u8 + 1)),
-            );
-        }
-        let mut last_hb = Instant::now();
-        while !stop.load(Ordering::Relaxed) {
-            if last_hb.elapsed() >= Duration::from_millis(100) {
-                for j in 0..4 {
-                    self.send(&Heartbeat { state: self.nmt[j] }.encode(node(j as u8 + 1)));
-                }
-                last_hb = Instant::now();
-            }
-            match self.bus.read() {
-                Ok(f) => {
-                    if f.id() == 0x080 {
-                        syncs.fetch_add(1, Ordering::Relaxed);
-                    }
-                    self.handle(&f);
-                }
-                Err(CanIoError::WouldBlock | CanIoError::TimedOut) => {}
-                // ENETDOWN once when the link goes down, EINTR: keep going.
-                Err(_) => std::thread::sleep(Duration::from_millis(1)),
-            }
-        }
-    }
-
-    fn handle(&mut self, f: &CanFrame) {
-        match decode_frame(f) {
-            Ok(CanMessage::Nmt(Nmt { command, node: n })) => {
-                for j in 0..4 {
-                    if n.is_some_and(|n| n.get() != j as u8 + 1) {
-                        continue;
-                    }
-                    self.nmt[j] = match command {
-                        NmtCommand::Start => NmtState::Operational,
-                        NmtCommand::Stop => NmtState::Stopped,
-                        _ => NmtState::PreOperational,
-                    };
-                }
-            }
-            Ok(CanMessage::SdoRequest(n, req)) => {
-                let j = usize::from(n.get() - 1);
-                let resp = match req {
-                    SdoRequest::Download(w) => SdoResponse::Download {
-                        index: w.index(),
-                        subindex: w.subindex(),
-                    },
-                    SdoRequest::Upload { index, subindex } => SdoResponse::Upload(
-                        SdoExpedited::u32(index, subindex, self.position[j] as u32),
-                    ),
-                    SdoRequest::Abort(_) => return,
-                };
-                self.send(&resp.encode(n));
-            }
-            Ok(CanMessage::Rpdo1(n, r)) => self.pending[usize::from(n.get() - 1)] = Some(r),
-            Ok(CanMessage::Sync) => {
-                for j in 0..4 {
-                    if self.nmt[j] != NmtState::Operational {
-                        continue;
-                    }
-                    if let Some(r) = self.pending[j].take() {
-                        self.state[j] =
-                            self.state[j].on_controlword(r.controlword, self.prev_cw[j]);
-                        self.prev_cw[j] = r.controlword;
-                        if self.state[j] == Cia402State::OperationEnabled {
-                            self.position[j] = r.target_position_counts;
-                        }
-                    }
-                    let t = Tpdo1 {
-                        statusword: self.state[j].statusword_bits() | 0x0200,
-                        position_actual_counts: self.position[j],
-                        torque_actual_permille: 0,
-                    };
-                    self.send(&t.encode(node(j as u8 + 1)));
-                }
-            }
-            _ => {}
-        }
-    }
-}
-
 /// Runs the executor against the scripted drives; once they answered `after_syncs` SYNCs,
 /// `fault` runs (given the executor). Returns the run and the SYNCs the drives saw.
 fn with_peer(
@@ -434,8 +244,12 @@ fn with_peer(
     let stop = AtomicBool::new(false);
     let syncs = AtomicU64::new(0);
     let run = std::thread::scope(|s| {
-        let peer = Peer::new(table);
-        s.spawn(|| peer.run(&stop, &syncs));
+        let psi = table.records()[0].psi;
+        let drives = ScriptedDrives::new(std::array::from_fn(|j| {
+            (psi[j] * 131_072.0 / std::f64::consts::TAU).round() as i32
+        }))
+        .through_errors();
+        s.spawn(|| drives.run(&stop, &syncs));
         std::thread::sleep(Duration::from_millis(150));
         let exec = spawn_executor(cell, table_path, cycles, &["--no-ipc"]);
         let t0 = Instant::now();
@@ -459,21 +273,12 @@ fn with_peer(
 #[ignore = "needs a CAN bus"]
 fn a_stopped_heartbeat_quick_stops_all_drives_after_the_consumer_timeout() {
     let _bus = require_bus();
-    let dir = TempDir::new("heartbeat");
-    let cell = cell_toml(&dir.0, &[("heartbeat-consumer-timeout-ms", "500")]);
-    let table = write_table(&dir.0, "a", &wave(0xA, START, 0.25, 20));
-    let dump = Candump::start(&dir.0);
-    let sim = DriveSim::start(&cell, &table, &["--fault-stop-heartbeat", "1@#60"]);
-    let run = finish(spawn_executor(&cell, &table, None, &["--no-ipc"]));
-    drop(sim);
-    let dump = dump.finish();
-    assert!(!run.ok, "a fault exits 1");
-    assert!(
-        run.stderr
-            .contains("drive psi_1L (node 1): no heartbeat for 500 ms"),
-        "{}",
-        run.stderr
+    let (run, dump) = drive_sim_fault(
+        "heartbeat",
+        &[("heartbeat-consumer-timeout-ms", "500")],
+        &["--fault-stop-heartbeat", "1@#60"],
     );
+    assert_stopped_for(&run, "drive psi_1L (node 1): no heartbeat for 500 ms");
     let misses = deadline_misses(&run.stdout);
     let ticks = wire_ticks(&dump);
     let last_hb = dump
@@ -498,21 +303,8 @@ fn a_stopped_heartbeat_quick_stops_all_drives_after_the_consumer_timeout() {
 #[ignore = "needs a CAN bus"]
 fn an_emcy_quick_stops_all_drives_in_the_next_cycle() {
     let _bus = require_bus();
-    let dir = TempDir::new("emcy");
-    let cell = cell_toml(&dir.0, &[]);
-    let table = write_table(&dir.0, "a", &wave(0xA, START, 0.25, 20));
-    let dump = Candump::start(&dir.0);
-    let sim = DriveSim::start(&cell, &table, &["--fault-emcy", "3@#60:0x2310"]);
-    let run = finish(spawn_executor(&cell, &table, None, &["--no-ipc"]));
-    drop(sim);
-    let dump = dump.finish();
-    assert!(!run.ok);
-    assert!(
-        run.stderr
-            .contains("drive psi_2L (node 3): EMCY error code 0x2310"),
-        "{}",
-        run.stderr
-    );
+    let (run, dump) = drive_sim_fault("emcy", &[], &["--fault-emcy", "3@#60:0x2310"]);
+    assert_stopped_for(&run, "drive psi_2L (node 3): EMCY error code 0x2310");
     let ticks = wire_ticks(&dump);
     let emcy = dump
         .iter()
@@ -545,12 +337,9 @@ fn a_drive_leaving_operation_enabled_quick_stops_all_drives_in_the_next_cycle() 
     let run = finish(exec);
     drop(sim);
     let dump = dump.finish();
-    assert!(!run.ok);
-    assert!(
-        run.stderr
-            .contains("drive psi_1R (node 2) left Operation Enabled: now SwitchOnDisabled"),
-        "{}",
-        run.stderr
+    assert_stopped_for(
+        &run,
+        "drive psi_1R (node 2) left Operation Enabled: now SwitchOnDisabled",
     );
     let ticks = wire_ticks(&dump);
     // Our SDO write (the last SDO request to node 2), then the first TPDO of node 2 that no
@@ -585,20 +374,14 @@ fn a_drive_leaving_operation_enabled_quick_stops_all_drives_in_the_next_cycle() 
 #[ignore = "needs a CAN bus"]
 fn a_silent_drive_quick_stops_all_drives_after_missed_tpdo_limit_cycles() {
     let _bus = require_bus();
-    let dir = TempDir::new("silent");
-    let cell = cell_toml(&dir.0, &[("missed-tpdo-limit", "5")]);
-    let table = write_table(&dir.0, "a", &wave(0xA, START, 0.25, 20));
-    let dump = Candump::start(&dir.0);
-    let sim = DriveSim::start(&cell, &table, &["--fault-silent", "3@#60"]);
-    let run = finish(spawn_executor(&cell, &table, None, &["--no-ipc"]));
-    drop(sim);
-    let dump = dump.finish();
-    assert!(!run.ok);
-    assert!(
-        run.stderr
-            .contains("drive psi_2L (node 3): TPDO1 missing 5 cycles in a row"),
-        "{}",
-        run.stderr
+    let (run, dump) = drive_sim_fault(
+        "silent",
+        &[("missed-tpdo-limit", "5")],
+        &["--fault-silent", "3@#60"],
+    );
+    assert_stopped_for(
+        &run,
+        "drive psi_2L (node 3): TPDO1 missing 5 cycles in a row",
     );
     let ticks = wire_ticks(&dump);
     let last_tpdo = dump.iter().rposition(|f| f.1 == 0x183).unwrap();
@@ -658,14 +441,10 @@ fn a_link_down_for_good_ends_the_executor_with_can_down_after_tx_fail_limit_cycl
         sh("ip link set vcan0 down");
     });
     sh("ip link set vcan0 up");
-    assert!(!run.ok, "CanDown exits 1");
-    assert!(
-        run.stderr.contains(
-            "the executor gave the CAN bus up: CanDown: the bus took not all frames for 20 \
-             cycles in a row (errno 100: Network is down"
-        ),
-        "{}",
-        run.stderr
+    assert_stopped_for(
+        &run,
+        "the executor gave the CAN bus up: CanDown: the bus took not all frames for 20 cycles \
+         in a row (errno 100: Network is down",
     );
     let failed = summary_number(&run.stdout, "tx failed", "");
     let run_max = summary_number(&run.stdout, "tx failed", "at most");
@@ -722,14 +501,10 @@ fn a_full_transmit_queue_for_good_ends_the_executor_like_a_downed_link() {
     let table = write_table(&dir.0, "a", &t);
     let (run, _) = with_peer(&cell, &t, &table, None, 60, |_| sh(PLUG));
     sh("tc qdisc del dev vcan0 root");
-    assert!(!run.ok);
-    assert!(
-        run.stderr.contains(
-            "CanDown: the bus took not all frames for 20 cycles in a row (errno 105: No buffer \
-             space available"
-        ),
-        "{}",
-        run.stderr
+    assert_stopped_for(
+        &run,
+        "CanDown: the bus took not all frames for 20 cycles in a row (errno 105: No buffer \
+         space available",
     );
     let failed = summary_number(&run.stdout, "tx failed", "");
     let run_max = summary_number(&run.stdout, "tx failed", "at most");
@@ -859,7 +634,7 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
     // last servo step), read from the wire.
     let t0 = Instant::now();
     let counts: [i64; 4] = loop {
-        let d = parse_candump(&dump.path);
+        let d = dump.frames();
         let found = restart_index(&d).map(|r| {
             (0..4)
                 .filter_map(move |j| {

@@ -1,7 +1,13 @@
 //! Helpers every hil-test target shares (each `[[test]]` of hil-tests/ says `mod common;`): the
-//! bus guard, scratch folders, the 10 ms test cell, CAN receiver counts and a test table.
+//! bus guard, scratch folders, the 10 ms test cell, CAN receiver counts, a test table, drive-sim,
+//! the bus capture (`candump`) and four scripted drives.
 
-#![allow(dead_code)] // each target uses its own subset
+#![allow(dead_code, unused_imports)] // each target uses its own subset (and re-export)
+
+pub mod candump;
+pub mod drives;
+pub use candump::{Candump, Dumped};
+pub use drives::ScriptedDrives;
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
