@@ -4,8 +4,8 @@
 use std::path::PathBuf;
 
 use peppermill::{
-    RecordedCanFrame, TELEMETRY_SCHEMA_VERSION, TelemetryRecorder, TelemetrySample, missed_ticks,
-    part_path, read_recording,
+    FLUSH_INTERVAL_NS, RecordedCanFrame, TELEMETRY_SCHEMA_VERSION, TelemetryRecorder,
+    TelemetrySample, missed_ticks, part_path, read_recording,
 };
 
 fn dir(tag: &str) -> PathBuf {
@@ -170,6 +170,33 @@ fn the_part_file_of_a_killed_recorder_keeps_every_flushed_chunk() {
     let back = read_recording(&part_path(&path)).unwrap();
     assert!(!back.complete);
     assert!(back.samples.len() >= 1000, "{}", back.samples.len());
+    for (i, (a, b)) in sent.iter().zip(&back.samples).enumerate() {
+        assert_eq!(bits(a), bits(b), "sample {i}");
+    }
+}
+
+#[test]
+fn a_recorder_whose_source_went_quiet_flushes_within_the_interval() {
+    let d = dir("quiet");
+    let path = d.join("rec.mcap");
+    let sent = samples(50, 3);
+    let t0 = 5_000_000_000u64;
+    let mut rec = TelemetryRecorder::create(&path, 2_000_000).unwrap();
+    for (i, s) in sent.iter().enumerate() {
+        rec.write_sample(s, t0 + i as u64 * 2_000_000).unwrap();
+    }
+    // The idle polls of `pmc record`: not yet a second since the first sample, then one.
+    rec.flush_if_due(t0 + FLUSH_INTERVAL_NS - 1).unwrap();
+    assert_eq!(rec.stats().flushes, 0);
+    rec.flush_if_due(t0 + FLUSH_INTERVAL_NS).unwrap();
+    assert_eq!(rec.stats().flushes, 1);
+    // Nothing written since: later idle polls close no empty chunk.
+    rec.flush_if_due(t0 + 10 * FLUSH_INTERVAL_NS).unwrap();
+    assert_eq!(rec.stats().flushes, 1);
+    std::mem::forget(rec); // as SIGKILL leaves it
+    let back = read_recording(&part_path(&path)).unwrap();
+    assert!(!back.complete);
+    assert_eq!(back.samples.len(), sent.len());
     for (i, (a, b)) in sent.iter().zip(&back.samples).enumerate() {
         assert_eq!(bits(a), bits(b), "sample {i}");
     }

@@ -1,13 +1,16 @@
 //! `pmc record` as a child process on a unique cell: this test publishes known samples with
 //! `TelemetryPublisher`, the recorder writes them, the recording is reopened and compared
-//! sample by sample with what was sent; `pmc report` turns it into SVGs and a summary.
+//! sample by sample with what was sent; `pmc report` turns it into SVGs and a summary. A
+//! recorder killed with SIGKILL leaves its `.part` file with every sample it had received.
 
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
+use std::io::{BufRead, BufReader, Lines};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use peppermill::{
-    CellConfig, TELEMETRY_SCHEMA_VERSION, TelemetryPublisher, TelemetrySample, read_recording,
+    CellConfig, TELEMETRY_SCHEMA_VERSION, TelemetryPublisher, TelemetrySample, part_path,
+    read_recording,
 };
 
 const PMC: &str = env!("CARGO_BIN_EXE_pmc");
@@ -43,11 +46,12 @@ fn sample(tick: u64) -> TelemetrySample {
     }
 }
 
-#[test]
-fn pmc_record_writes_what_was_published_and_pmc_report_summarises_it() {
+/// A scratch folder and the shipped cell renamed to a cell of this test alone (its iceoryx2
+/// services are `pmc/<iface>/...`), so that tests running at once do not meet.
+fn unique_cell(tag: &str) -> (PathBuf, String, PathBuf, CellConfig) {
     let pid = std::process::id();
-    let iface = format!("pmcrec{pid}");
-    let dir = std::env::temp_dir().join(format!("pmc-recproc-{pid}"));
+    let iface = format!("pmc{tag}{pid}");
+    let dir = std::env::temp_dir().join(format!("pmc-recproc-{tag}-{pid}"));
     std::fs::create_dir_all(&dir).unwrap();
     let shipped =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/rt-config/cell.toml"))
@@ -60,19 +64,22 @@ fn pmc_record_writes_what_was_published_and_pmc_report_summarises_it() {
     .unwrap();
     let cell = CellConfig::load(&cell_toml).expect("the temp cell file is accepted");
     assert_eq!(cell.can.interface.as_str(), iface);
+    (dir, iface, cell_toml, cell)
+}
 
-    let out = dir.join("rec.mcap");
-    let n = 600u64;
-    // Ticks 100.. with one gap of 2 (ticks 300 and 301 not sent).
-    let ticks: Vec<u64> = (100..100 + n + 2)
-        .filter(|t| *t != 300 && *t != 301)
-        .collect();
+/// `pmc record --out OUT --cell CELL ARGS`, stdout piped; returns it once it printed its
+/// "recording" line (its subscriber exists: every later send reaches it).
+fn spawn_record(
+    out: &Path,
+    cell_toml: &Path,
+    args: &[&str],
+) -> (Child, Lines<BufReader<ChildStdout>>) {
     let mut child = Command::new(PMC)
         .args(["record", "--out"])
-        .arg(&out)
+        .arg(out)
         .arg("--cell")
-        .arg(&cell_toml)
-        .args(["--cycles", &n.to_string()])
+        .arg(cell_toml)
+        .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
         .spawn()
@@ -80,8 +87,19 @@ fn pmc_record_writes_what_was_published_and_pmc_report_summarises_it() {
     let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
     let first = lines.next().unwrap().unwrap();
     assert!(first.starts_with("recording pmc/"), "{first}");
+    (child, lines)
+}
 
-    // The subscriber exists once the child printed "recording": every send reaches it.
+#[test]
+fn pmc_record_writes_what_was_published_and_pmc_report_summarises_it() {
+    let (dir, iface, cell_toml, cell) = unique_cell("rec");
+    let out = dir.join("rec.mcap");
+    let n = 600u64;
+    // Ticks 100.. with one gap of 2 (ticks 300 and 301 not sent).
+    let ticks: Vec<u64> = (100..100 + n + 2)
+        .filter(|t| *t != 300 && *t != 301)
+        .collect();
+    let (mut child, lines) = spawn_record(&out, &cell_toml, &["--cycles", &n.to_string()]);
     let publisher = TelemetryPublisher::open(&iface).unwrap();
     let sent: Vec<TelemetrySample> = ticks.iter().map(|&t| sample(t)).collect();
     for s in &sent {
@@ -160,4 +178,58 @@ fn pmc_record_writes_what_was_published_and_pmc_report_summarises_it() {
     let md = std::fs::read_to_string(report.join("summary.md")).unwrap();
     assert!(md.contains("| samples | 600 |"), "{md}");
     assert!(md.contains("| psi_2R | 3.500000 |"), "{md}");
+}
+
+#[test]
+fn a_sigkilled_pmc_record_leaves_every_sample_it_received_in_its_part_file() {
+    let (dir, iface, cell_toml, _) = unique_cell("kill");
+    let out = dir.join("rec.mcap");
+    let part = part_path(&out);
+    let (mut child, _lines) = spawn_record(&out, &cell_toml, &["--seconds", "300"]);
+    let publisher = TelemetryPublisher::open(&iface).unwrap();
+    let sent: Vec<TelemetrySample> = (100..400).map(sample).collect();
+    for s in &sent {
+        assert_eq!(publisher.publish(s), Ok(1), "tick {}", s.tick);
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    // The source is quiet now: the recorder's idle poll closes the chunk within a second
+    // (FLUSH_INTERVAL_NS). Wait until the file on disk holds every sample sent.
+    let start = Instant::now();
+    loop {
+        let on_disk = read_recording(&part).map_or(0, |r| r.samples.len());
+        if on_disk == sent.len() {
+            break;
+        }
+        if start.elapsed() > Duration::from_secs(20) {
+            child.kill().unwrap();
+            panic!(
+                "after 20 s of quiet, {on_disk} of {} samples on disk",
+                sent.len()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.kill().unwrap(); // SIGKILL: no destructor, no summary, no rename
+    let status = child.wait().unwrap();
+    assert!(!status.success());
+    assert!(!out.exists(), "a killed recorder never renames its .part");
+
+    let rec = read_recording(&part).unwrap();
+    assert!(!rec.complete, "no summary, footer or end magic");
+    assert_eq!(rec.samples.len(), sent.len());
+    for (i, (a, b)) in sent.iter().zip(&rec.samples).enumerate() {
+        assert_eq!(a, b, "sample {i}");
+    }
+    let o = Command::new(PMC)
+        .arg("report")
+        .arg(&part)
+        .arg("--out")
+        .arg(dir.join("report"))
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let json: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(json["samples"], sent.len());
+    assert_eq!(json["complete"], false);
 }

@@ -160,6 +160,7 @@ pub(super) fn run(args: &RecordArgs) -> anyhow::Result<()> {
             break;
         }
         if !got {
+            recorder.flush_if_due(clock.now_ns())?;
             std::thread::sleep(POLL_SLEEP);
         }
     }

@@ -121,6 +121,8 @@ pub struct TelemetryRecorder {
     can_seq: u32,
     period_ns: u64,
     last_flush_ns: Option<u64>,
+    /// Messages written since the last flush (they are not on disk yet).
+    unflushed: bool,
     path: PathBuf,
     part: PathBuf,
     stats: RecordingStats,
@@ -190,6 +192,7 @@ impl TelemetryRecorder {
             can_seq: 0,
             period_ns,
             last_flush_ns: None,
+            unflushed: false,
             path: path.to_path_buf(),
             part,
             stats: RecordingStats::default(),
@@ -226,7 +229,8 @@ impl TelemetryRecorder {
             .map_err(mcap_err(&self.part))?;
         self.telemetry_seq = self.telemetry_seq.wrapping_add(1);
         self.stats.samples += 1;
-        self.maybe_flush(receive_ns)
+        self.unflushed = true;
+        self.flush_if_due(receive_ns)
     }
 
     /// Writes one raw CAN frame on `/pmc/can` (the channel is added with the first frame): log
@@ -260,10 +264,18 @@ impl TelemetryRecorder {
             .map_err(mcap_err(&self.part))?;
         self.can_seq = self.can_seq.wrapping_add(1);
         self.stats.can_frames += 1;
-        self.maybe_flush(frame.timestamp_ns)
+        self.unflushed = true;
+        self.flush_if_due(frame.timestamp_ns)
     }
 
-    fn maybe_flush(&mut self, now_ns: u64) -> Result<(), RecordingError> {
+    /// Closes the chunk and flushes it when messages were written since the last flush and
+    /// [`FLUSH_INTERVAL_NS`] passed since that flush (or since the first message). Every write
+    /// calls it; a recorder calls it while idle too, so that what it wrote before its source
+    /// went quiet reaches the file within the interval, not only with the next message.
+    pub fn flush_if_due(&mut self, now_ns: u64) -> Result<(), RecordingError> {
+        if !self.unflushed {
+            return Ok(());
+        }
         match self.last_flush_ns {
             None => self.last_flush_ns = Some(now_ns),
             Some(last) if now_ns.saturating_sub(last) >= FLUSH_INTERVAL_NS => self.flush(now_ns)?,
@@ -277,6 +289,7 @@ impl TelemetryRecorder {
     pub fn flush(&mut self, now_ns: u64) -> Result<(), RecordingError> {
         self.writer.flush().map_err(mcap_err(&self.part))?;
         self.last_flush_ns = Some(now_ns);
+        self.unflushed = false;
         self.stats.flushes += 1;
         Ok(())
     }
