@@ -23,7 +23,6 @@ for line in sys.stdin:
         print(m["executable"])
 '
 )
-cargo build --bin pmc
 if [ "${#bins[@]}" -ne "${#HIL_TARGETS[@]}" ]; then
   echo "run-hil.sh: expected ${#HIL_TARGETS[@]} hil test binaries (${HIL_TARGETS[*]}), built ${#bins[@]}" >&2
   exit 1
@@ -40,7 +39,14 @@ PER_BINARY_S="${PMC_HIL_BINARY_TIMEOUT:-300}"
 }
 export PMC_UML_TIMEOUT="${PMC_UML_TIMEOUT:-$((PER_BINARY_S * ${#bins[@]} + 60))}"
 
+# The test build above builds `pmc` too (integration tests get CARGO_BIN_EXE_pmc), with the
+# dev-dependencies' features; a separate `cargo build --bin pmc` would rebuild every crate whose
+# features differ without them (2 min 45 s in CI) for the same program.
 export PMC_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/pmc"
+if [ ! -x "$PMC_BIN" ]; then
+  echo "run-hil.sh: the test build left no pmc at $PMC_BIN" >&2
+  exit 1
+fi
 inner=$(mktemp "${TMPDIR:-/var/tmp}/pmc-hil.XXXXXX.sh")
 trap 'rm -f "$inner"' EXIT
 {
