@@ -289,6 +289,16 @@ fn step_ms(p: &[(f64, String)], prefix: &str) -> Option<f64> {
         .map(|(t, _)| *t)
 }
 
+/// The count `N` before `what` in a planner's progress line `node ready (N dead nodes cleaned,
+/// M failed, ...)`.
+fn node_ready_count(line: &str, what: &str) -> Option<u64> {
+    let (_, counts) = line.split_once("node ready (")?;
+    counts
+        .trim_end_matches(')')
+        .split(", ")
+        .find_map(|c| c.strip_suffix(what)?.trim().parse().ok())
+}
+
 /// Where a SIGKILL landed, from the planner's own progress lines.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Phase {
@@ -519,12 +529,14 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
         shm_before.len(),
         shm_after.len()
     );
-    // What is left, in two kinds (docs/ipc.md, "What a killed planner can leave"):
-    // - a node holding no tag: iceoryx2 0.10 never sees it dead (killed inside node creation),
-    //   and pmc's own pass (src/ipc/reap.rs) must have removed it: a failure;
-    // - a node with a service or port tag that iceoryx2's clean-up did not finish, and a
-    //   segment no dead node names any more: iceoryx2 0.10 leaves these; they are reported
-    //   with their files, and may not grow past one each per sweep.
+    // What is left (docs/ipc.md, "What a killed planner can leave"):
+    // - no dead planner's node: iceoryx2's clean-up and pmc's two passes (src/ipc/reap.rs:
+    //   unfinished tags before it, abandoned node folders after it) remove every one, and the
+    //   last publish's clean-up failed on none;
+    // - a connection between the executor's port and a dead planner's that iceoryx2 0.10 did
+    //   not remove (a few KiB each; docs/ipc.md says which go with the executor's node).
+    //   Reported with their names; any other segment fails, and so do more than one per ten
+    //   kills (the rate seen is about one per 900 kills; the bound catches a leak per kill).
     let root = format!("{}nodes", ipc_root_dir());
     let files_of = |n: &String| -> Vec<String> {
         let mut files: Vec<String> = std::fs::read_dir(&root)
@@ -558,51 +570,68 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
         )
     };
     // What the planners' own clean-up reported on the way (those that got as far).
-    let reaped: u64 = phases
-        .values()
-        .flat_map(|(_, _, lines)| lines.iter())
-        .chain(lines.iter())
-        .filter_map(|l| {
-            l.split(" failed, ")
-                .nth(1)?
-                .split(' ')
-                .next()?
-                .parse::<u64>()
-                .ok()
-        })
+    let all_lines = || {
+        phases
+            .values()
+            .flat_map(|(_, _, lines)| lines.iter())
+            .chain(lines.iter())
+    };
+    let reaped: u64 = all_lines()
+        .filter_map(|l| node_ready_count(l, "abandoned node folders removed"))
         .sum();
-    eprintln!("abandoned node folders removed by the planners' clean-up: {reaped}");
+    let unfinished: u64 = all_lines()
+        .filter_map(|l| node_ready_count(l, "unfinished tags removed"))
+        .sum();
+    eprintln!(
+        "removed by the planners' clean-up: {reaped} abandoned node folders, {unfinished} \
+         unfinished tags"
+    );
     let left: Vec<String> = nodes_after.difference(&nodes_before).cloned().collect();
-    let (registered, abandoned): (Vec<String>, Vec<String>) = left.into_iter().partition(tagged);
+    let (tagged_left, untagged_left): (Vec<String>, Vec<String>) =
+        left.iter().cloned().partition(tagged);
     assert!(
-        abandoned.is_empty(),
-        "node folders without a tag left (pmc removes these):\n{}",
-        abandoned
-            .iter()
-            .map(describe)
-            .collect::<Vec<_>>()
-            .join("\n")
+        left.is_empty(),
+        "dead planners' nodes left ({} with a tag, {} without):\n{}",
+        tagged_left.len(),
+        untagged_left.len(),
+        left.iter().map(describe).collect::<Vec<_>>().join("\n")
+    );
+    let failed_last = lines
+        .iter()
+        .find_map(|l| node_ready_count(l, "failed"))
+        .unwrap_or_else(|| panic!("no node line in the last publish:\n{last}"));
+    assert_eq!(
+        failed_last, 0,
+        "the last publish's clean-up failed:\n{last}"
     );
     assert!(
         shm_before.is_subset(&shm_after),
         "the executor's shared memory went: {:?}",
         shm_before.difference(&shm_after).collect::<Vec<_>>()
     );
+    // The executor's port ids, from its data segments `iox2_<service hash>_<port id>.data`.
+    let executor_ports: Vec<&str> = shm_before
+        .iter()
+        .filter_map(|n| n.strip_suffix(".data")?.rsplit('_').next())
+        .collect();
     let stray: Vec<&String> = shm_after.difference(&shm_before).collect();
     eprintln!(
-        "left by iceoryx2 0.10: {} registered dead nodes{}, {} segments {stray:?}",
-        registered.len(),
-        registered
-            .iter()
-            .map(|n| format!("\n  {}", describe(n)))
-            .collect::<String>(),
+        "left by iceoryx2 0.10: {} connections of the executor's ports {executor_ports:?} to dead \
+         planners {stray:?}",
         stray.len()
     );
+    let foreign: Vec<&&String> = stray
+        .iter()
+        .filter(|n| !n.ends_with(".connection") || !executor_ports.iter().any(|p| n.contains(*p)))
+        .collect();
     assert!(
-        registered.len() <= 1 && stray.len() <= 1,
-        "more than iceoryx2 0.10 was seen to leave in a sweep: {} registered dead nodes, {} \
-         segments",
-        registered.len(),
+        foreign.is_empty(),
+        "segments left that are not the executor's connections: {foreign:?}"
+    );
+    let kills = phases.len();
+    assert!(
+        stray.len() * 10 <= kills,
+        "{} connections left by {kills} kills: more than one per ten",
         stray.len()
     );
 

@@ -1,30 +1,43 @@
-//! A planner killed while iceoryx2 was creating one of its shared-memory segments leaves that
-//! segment at size zero (created by shm_open, killed before ftruncate). iceoryx2-cal 0.10.0
-//! waited for such a segment to grow, forever, and with it every later dead-node clean-up:
-//! every new node of every pmc process on the machine hung (a CI run lost its whole hil stage
-//! to it). pmc builds iceoryx2-cal with the fix (vendor/README.md); this test makes that state
-//! for real and shows the next publish cleans the dead planner up and goes through. The hang
-//! needs a process that may open a write-only file, root (as CI and the hil guest run); as
-//! another user the open is refused at once and the test checks the clean-up only.
+//! What a planner killed inside one of iceoryx2's own steps leaves, made for real with a real
+//! dead planner, and cleaned up by the next `pmc publish`, which then goes through:
 //!
-//! Its own test binary with one test: it reads and changes /dev/shm, and no other test of this
-//! package may create iceoryx2 segments meanwhile (cargo runs test binaries one at a time).
+//! - killed while iceoryx2 was creating one of its shared-memory segments: that segment at size
+//!   zero (created by shm_open, killed before ftruncate). iceoryx2-cal 0.10.0 waited for such a
+//!   segment to grow, forever, and with it every later dead-node clean-up: every new node of
+//!   every pmc process on the machine hung (a CI run lost its whole hil stage to it). pmc builds
+//!   iceoryx2-cal with the fix (vendor/README.md). The hang needs a process that may open a
+//!   write-only file, root (as CI and the hil guest run); as another user the open is refused
+//!   at once and the test checks the clean-up only.
+//! - killed while iceoryx2 was creating one of its node's tags: that tag, still in its creation
+//!   mode, which iceoryx2 0.10's clean-up never sees, so it can never remove the node (every
+//!   later clean-up counted it failed; a CI run failed on two such nodes). pmc removes such tags
+//!   first (src/ipc/reap.rs, docs/ipc.md "Unfinished tags").
+//!
+//! Its own test binary: it reads and changes /dev/shm and iceoryx2's folder, where no other
+//! test of this package may create nodes or segments meanwhile (cargo runs test binaries one
+//! at a time); its two tests take turns (`ONE_AT_A_TIME`).
 
 use std::collections::BTreeSet;
-use std::os::unix::fs::OpenOptionsExt;
-use std::path::Path;
+use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::sync::mpsc;
+use std::sync::{Mutex, mpsc};
 use std::thread;
 use std::time::{Duration, Instant};
 
+use iceoryx2::config::Config;
+use iceoryx2::prelude::NodeBuilder;
+use iceoryx2::service::ipc_threadsafe;
 use peppermill::{
-    LookupTable, Method, PlanRequest, PmcConfig, TableReply, TableServer, plan_adept, write_file,
+    LookupTable, Method, PlanRequest, PmcConfig, TableReply, TableServer, ipc_root_dir, plan_adept,
+    write_file,
 };
 
 const PMC: &str = env!("CARGO_BIN_EXE_pmc");
 /// Only turns a hang into a failure; nothing here asserts a duration.
 const SAFETY: Duration = Duration::from_secs(60);
+/// The two tests share /dev/shm and iceoryx2's folder: one at a time.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -55,6 +68,97 @@ fn publish(table: &Path, cell_toml: &Path) -> Command {
     cmd
 }
 
+/// The node folders in iceoryx2's `nodes/`.
+fn node_dirs() -> BTreeSet<String> {
+    std::fs::read_dir(format!("{}nodes", ipc_root_dir()))
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| e.path().is_dir())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// A cell of its own (named `cell`, its CAN interface is only a name here) and a table with id
+/// `table_id`: (the folder they are in, the table file, the cell file).
+fn cell_and_table(cell: &str, table_id: u64) -> (PathBuf, PathBuf, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("pmc-ipc-{cell}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let cfg = PmcConfig::load(&root().join("rt-config/pmc.toml")).unwrap();
+    let req = PlanRequest {
+        freq_hz: 1.0,
+        method: Method::Heuristic,
+        samples: 600,
+    };
+    let plan = plan_adept(&cfg, req).unwrap();
+    let table = LookupTable::from_plan(&plan, &cfg.robot, 0.01, table_id).unwrap();
+    let table_path = dir.join("t.pmct");
+    write_file(&table_path, &table).unwrap();
+    let cell_toml = dir.join("cell.toml");
+    let text = std::fs::read_to_string(root().join("rt-config/cell.toml")).unwrap();
+    std::fs::write(
+        &cell_toml,
+        text.replace("interface = \"vcan0\"", &format!("interface = \"{cell}\"")),
+    )
+    .unwrap();
+    (dir, table_path, cell_toml)
+}
+
+/// This process playing the executor of `cell`: a thread polls its server and reports each
+/// request's table id on `requests`; it answers only once told to on `answer` (so the first
+/// request is never answered), and ends when `answer` is dropped (its node goes with it).
+struct Server {
+    requests: mpsc::Receiver<u64>,
+    answer: mpsc::Sender<()>,
+    thread: thread::JoinHandle<()>,
+}
+
+impl Server {
+    fn start(cell: &str) -> Self {
+        let (request_tx, requests) = mpsc::channel::<u64>();
+        let (answer, answer_rx) = mpsc::channel::<()>();
+        let (ready_tx, ready_rx) = mpsc::channel::<()>();
+        let cell = cell.to_string();
+        let thread = thread::spawn(move || {
+            let mut server = TableServer::open(&cell).unwrap();
+            ready_tx.send(()).unwrap();
+            let mut answering = false;
+            loop {
+                match answer_rx.try_recv() {
+                    Ok(()) => answering = true,
+                    Err(mpsc::TryRecvError::Disconnected) => return,
+                    Err(mpsc::TryRecvError::Empty) => {}
+                }
+                if let Some((id, decoded)) = server.poll() {
+                    let table_id = decoded.unwrap().header().table_id;
+                    if answering {
+                        server
+                            .reply(id, TableReply::accepted(id, table_id))
+                            .unwrap();
+                    }
+                    if request_tx.send(table_id).is_err() {
+                        return;
+                    }
+                }
+                thread::sleep(Duration::from_millis(2));
+            }
+        });
+        ready_rx.recv_timeout(SAFETY).expect("the server opens");
+        Self {
+            requests,
+            answer,
+            thread,
+        }
+    }
+
+    fn stop(self) {
+        drop(self.answer);
+        self.thread.join().unwrap();
+    }
+}
+
 /// Waits (at most `SAFETY`) for `child` to end; its output.
 fn finish(mut child: std::process::Child, what: &str) -> Output {
     let start = Instant::now();
@@ -74,67 +178,16 @@ fn finish(mut child: std::process::Child, what: &str) -> Output {
 
 #[test]
 fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_through() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let cell = format!("z{}", std::process::id());
-    let dir = std::env::temp_dir().join(format!("pmc-ipc-{cell}"));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    let cfg = PmcConfig::load(&root().join("rt-config/pmc.toml")).unwrap();
-    let req = PlanRequest {
-        freq_hz: 1.0,
-        method: Method::Heuristic,
-        samples: 600,
-    };
-    let plan = plan_adept(&cfg, req).unwrap();
-    let table = LookupTable::from_plan(&plan, &cfg.robot, 0.01, 0x5e6).unwrap();
-    let table_path = dir.join("t.pmct");
-    write_file(&table_path, &table).unwrap();
-    let cell_toml = dir.join("cell.toml");
-    let text = std::fs::read_to_string(root().join("rt-config/cell.toml")).unwrap();
-    std::fs::write(
-        &cell_toml,
-        text.replace("interface = \"vcan0\"", &format!("interface = \"{cell}\"")),
-    )
-    .unwrap();
-
-    // This process plays the executor; a thread polls its server and reports each request's
-    // table id; it answers only when told to (the first request is never answered), and ends
-    // when `answer_tx` is dropped.
-    let (request_tx, request_rx) = mpsc::channel::<u64>();
-    let (answer_tx, answer_rx) = mpsc::channel::<()>();
-    let (ready_tx, ready_rx) = mpsc::channel::<()>();
-    let server_cell = cell.clone();
-    let server = thread::spawn(move || {
-        let mut server = TableServer::open(&server_cell).unwrap();
-        ready_tx.send(()).unwrap();
-        let mut answer = false;
-        loop {
-            match answer_rx.try_recv() {
-                Ok(()) => answer = true,
-                // The test is over: drop the server (its node goes with it).
-                Err(mpsc::TryRecvError::Disconnected) => return,
-                Err(mpsc::TryRecvError::Empty) => {}
-            }
-            if let Some((id, decoded)) = server.poll() {
-                let table_id = decoded.unwrap().header().table_id;
-                if answer {
-                    server
-                        .reply(id, TableReply::accepted(id, table_id))
-                        .unwrap();
-                }
-                if request_tx.send(table_id).is_err() {
-                    return;
-                }
-            }
-            thread::sleep(Duration::from_millis(2));
-        }
-    });
-    ready_rx.recv_timeout(SAFETY).expect("the server opens");
+    let (dir, table_path, cell_toml) = cell_and_table(&cell, 0x5e6);
+    let server = Server::start(&cell);
 
     // A planner that sends and is killed while it waits: it leaves its node, its client port,
     // its data segment and its two connections with the server.
     let before = segments();
     let mut planner = publish(&table_path, &cell_toml).spawn().unwrap();
-    assert_eq!(request_rx.recv_timeout(SAFETY), Ok(0x5e6));
+    assert_eq!(server.requests.recv_timeout(SAFETY), Ok(0x5e6));
     planner.kill().unwrap();
     planner.wait().unwrap();
     let left: Vec<String> = segments()
@@ -157,7 +210,7 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
     assert_eq!(std::fs::metadata(&zero).unwrap().len(), 0);
 
     // The next planner: its node's clean-up meets the zero-sized segment.
-    answer_tx.send(()).unwrap();
+    server.answer.send(()).unwrap();
     let out = finish(
         publish(&table_path, &cell_toml).spawn().unwrap(),
         "the publish after the dead planner",
@@ -165,7 +218,7 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
     let stderr = String::from_utf8_lossy(&out.stderr);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(out.status.success(), "{stdout}\n{stderr}");
-    assert_eq!(request_rx.recv_timeout(SAFETY), Ok(0x5e6));
+    assert_eq!(server.requests.recv_timeout(SAFETY), Ok(0x5e6));
     assert!(stdout.contains("accepted by the executor"), "{stdout}");
     // The dead planner's node was removed, nothing failed, and its segments are gone.
     assert!(
@@ -179,7 +232,91 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
             segments()
         );
     }
-    drop(answer_tx);
-    server.join().unwrap();
+    server.stop();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_dead_planners_unfinished_tag_is_removed_and_its_node_cleaned_up() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let cell = format!("u{}", std::process::id());
+    let (dir, table_path, cell_toml) = cell_and_table(&cell, 0x7a9);
+    let server = Server::start(&cell);
+
+    // A real dead planner: killed while it waits for its reply, with its node, its tags, its
+    // port and its connections in place.
+    let before = node_dirs();
+    let mut planner = publish(&table_path, &cell_toml).spawn().unwrap();
+    assert_eq!(server.requests.recv_timeout(SAFETY), Ok(0x7a9));
+    planner.kill().unwrap();
+    planner.wait().unwrap();
+    let new: Vec<String> = node_dirs().difference(&before).cloned().collect();
+    assert_eq!(new.len(), 1, "the dead planner's node: {new:?}");
+    let nodes = PathBuf::from(format!("{}nodes", ipc_root_dir()));
+    let folder = nodes.join(&new[0]);
+    // What a kill inside iceoryx2's creation of one more service tag (the planner opening a
+    // second service) leaves: the tag, empty, still in iceoryx2's creation mode (0600).
+    let tag_name = "iox2_0123456789abcdef0123456789abcdef01234567.service_tag".to_string();
+    let tag = folder.join(&tag_name);
+    std::fs::write(&tag, b"").unwrap();
+    std::fs::set_permissions(&tag, std::fs::Permissions::from_mode(0o600)).unwrap();
+
+    // iceoryx2's own clean-up, as every iceoryx2 process runs it: it removes what the node's
+    // finished tags name, cannot see the unfinished one, so cannot remove the folder, and
+    // counts the node failed (at every later clean-up too: it stays so). This is the state a
+    // CI run's planner-kill sweep left, twice. If an iceoryx2 release removes such tags
+    // itself, this fails and pmc's pass can go (docs/ipc.md).
+    let mut config = Config::default();
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
+    let node = NodeBuilder::new()
+        .config(&config)
+        .create::<ipc_threadsafe::Service>()
+        .unwrap();
+    let state = node.try_cleanup_dead_nodes();
+    drop(node);
+    let left: Vec<String> = std::fs::read_dir(&folder)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(
+        state.failed_cleanups >= 1 && left == [tag_name.clone()],
+        "iceoryx2's clean-up alone: {state:?}, the dead node's folder holds {left:?}"
+    );
+
+    // The next publish: pmc removes the tag, iceoryx2's clean-up then removes the node.
+    server.answer.send(()).unwrap();
+    let out = finish(
+        publish(&table_path, &cell_toml).spawn().unwrap(),
+        "the publish after the dead planner",
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert_eq!(server.requests.recv_timeout(SAFETY), Ok(0x7a9));
+    assert!(stdout.contains("accepted by the executor"), "{stdout}");
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("node ready"))
+        .unwrap_or_else(|| panic!("no node line: {stderr}"));
+    assert!(
+        line.contains(" 0 failed, ") && line.contains(" 1 unfinished tags removed)"),
+        "{line}"
+    );
+    assert!(!folder.exists(), "{} left: {line}", folder.display());
+    let monitor: Vec<String> = std::fs::read_dir(&nodes)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(new[0].as_str()))
+        .collect();
+    assert!(
+        monitor.is_empty(),
+        "the dead node's monitor left: {monitor:?}"
+    );
+    server.stop();
     let _ = std::fs::remove_dir_all(&dir);
 }

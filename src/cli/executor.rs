@@ -13,8 +13,8 @@ use anyhow::{Context, anyhow};
 use crate::can::{CanBus, InterfaceName};
 use crate::config::{CellConfig, PmcConfig};
 use crate::ipc::{
-    TableRejectReason, TableReply, TableServer, TelemetryPublisher, TelemetrySample, cell_name,
-    validate_for_cell,
+    IpcCleanup, TableRejectReason, TableReply, TableServer, TelemetryPublisher, TelemetrySample,
+    cell_name, validate_for_cell,
 };
 use crate::rt::{
     Clock, CycleConfig, CycleState, LastSampleSink, LoopControl, LoopSummary, MonotonicClock,
@@ -234,11 +234,11 @@ impl Ipc {
             telemetry.service_name()
         );
         let cleanup = server.cleanup();
-        if cleanup.removed > 0 || cleanup.failed > 0 || cleanup.abandoned > 0 {
+        if cleanup != IpcCleanup::default() {
             eprintln!(
-                "iceoryx2: removed the resources of {} dead node(s) ({} could not be removed) and \
-                 {} abandoned node folder(s)",
-                cleanup.removed, cleanup.failed, cleanup.abandoned
+                "iceoryx2: removed the resources of {} dead node(s) ({} could not be removed), \
+                 {} abandoned node folder(s) and {} unfinished tag(s)",
+                cleanup.removed, cleanup.failed, cleanup.abandoned, cleanup.unfinished_tags
             );
         }
         Ok(Self { server, telemetry })

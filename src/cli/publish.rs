@@ -70,8 +70,9 @@ fn step(progress: Option<Instant>, what: &str) {
 fn step_text(s: PublishStep) -> String {
     match s {
         PublishStep::NodeReady { cleanup } => format!(
-            "node ready ({} dead nodes cleaned, {} failed, {} abandoned node folders removed)",
-            cleanup.removed, cleanup.failed, cleanup.abandoned
+            "node ready ({} dead nodes cleaned, {} failed, {} abandoned node folders removed, {} \
+             unfinished tags removed)",
+            cleanup.removed, cleanup.failed, cleanup.abandoned, cleanup.unfinished_tags
         ),
         PublishStep::ServiceOpened => "service opened, the executor's server is there".into(),
         PublishStep::RequestWritten { bytes } => {

@@ -5,7 +5,7 @@
 use iceoryx2::node::NodeCreationFailure;
 use iceoryx2::prelude::{Config, Node, NodeBuilder, NodeName, ServiceName, ipc_threadsafe};
 
-use super::reap::reap_abandoned_nodes;
+use super::reap::{reap_abandoned_nodes, remove_unfinished_tags};
 use crate::config::CellConfig;
 
 /// The iceoryx2 service variant of every pmc port: inter-process, and `Send` so that a port
@@ -84,6 +84,10 @@ pub struct IpcCleanup {
     /// never removes; pmc removes them after iceoryx2's clean-up (docs/ipc.md, "Abandoned node
     /// folders").
     pub abandoned: u64,
+    /// Service and port tags dead nodes were still creating, which iceoryx2 0.10's clean-up
+    /// never sees and which kept it from removing those nodes; pmc removes them before
+    /// iceoryx2's clean-up (docs/ipc.md, "Unfinished tags").
+    pub unfinished_tags: u64,
 }
 
 /// A user, as messages name it: `user pmc (uid 1000)`, or `uid 1000` without a name.
@@ -301,24 +305,26 @@ pub(crate) fn open_node(
         .create::<PmcService>()
         .map_err(fail)?;
     check_ipc_dir(&dir).map_err(access)?;
-    let state = node.try_cleanup_dead_nodes();
     // Only where our own id decodes to our pid do the pids in other ids mean processes we can
     // look up (reap.rs).
-    let abandoned = match node
+    let own_pid = match node
         .id()
         .pid::<PmcService>()
         .map(|p| u32::try_from(p.value()))
     {
-        Ok(Ok(own_pid)) => {
-            let nodes = format!("{dir}{}", config.global.node.directory);
-            reap_abandoned_nodes(std::path::Path::new(&nodes), own_pid)
-        }
-        _ => 0,
+        Ok(Ok(pid)) => Some(pid),
+        _ => None,
     };
+    let nodes = format!("{dir}{}", config.global.node.directory);
+    let nodes = std::path::Path::new(&nodes);
+    let unfinished_tags = own_pid.map_or(0, |pid| remove_unfinished_tags(nodes, pid));
+    let state = node.try_cleanup_dead_nodes();
+    let abandoned = own_pid.map_or(0, |pid| reap_abandoned_nodes(nodes, pid));
     let cleanup = IpcCleanup {
         removed: state.cleanups,
         failed: state.failed_cleanups,
         abandoned,
+        unfinished_tags,
     };
     Ok((node, cleanup))
 }

@@ -1,17 +1,30 @@
-//! A second pass over iceoryx2's `nodes/` folder after its own dead-node clean-up: removes what
-//! a process killed inside `NodeBuilder::create` leaves, which iceoryx2 0.10 never removes
-//! (docs/ipc.md, "Abandoned node folders").
+//! Two passes over iceoryx2's `nodes/` folder around its own dead-node clean-up, for what a
+//! killed process leaves that iceoryx2 0.10 never removes (docs/ipc.md, "What a killed planner
+//! can leave").
 //!
-//! Such a node has no monitor yet, or one still in its creation mode (iceoryx2 then reports the
-//! node as "starting", for good), so iceoryx2 never sees it dead. It has registered no port and
-//! no service, so it holds nothing but its own files: `nodes/<id>/` (empty, or its
-//! `iox2_node.details`) and `nodes/iox2_<id>.node_monitor*`. A node is removed here only if
+//! **Before it: unfinished tags** ([`remove_unfinished_tags`]). A node's service and port tags
+//! are empty files iceoryx2 creates in their creation mode (owner read and write, 0600) and then
+//! turns read-only (0400); its listing of a node's tags skips files still in the creation mode.
+//! A process killed between the two leaves a tag its clean-up never sees and so never removes,
+//! and with it the node's folder can never be removed: the clean-up of that node fails at every
+//! later node creation, for good (seen in CI: "2 failed" after the planner-kill sweep). The tag
+//! is made before what it stands for (a service tag before the node joins the service, a port
+//! tag before anything of the port), so it stands for nothing and is removed here; iceoryx2's
+//! clean-up then removes the node as usual.
+//!
+//! **After it: abandoned node folders** ([`reap_abandoned_nodes`]). A node whose process was
+//! killed inside `NodeBuilder::create` has no monitor yet, or one still in its creation mode
+//! (iceoryx2 then reports the node as "starting", for good), so iceoryx2 never sees it dead. It
+//! has registered no port and no service, so it holds nothing but its own files: `nodes/<id>/`
+//! (empty, or its `iox2_node.details`) and `nodes/iox2_<id>.node_monitor*`.
+//!
+//! Both touch a node only if
 //!
 //! - its id names a process (iceoryx2's own decoding of the id) that no longer exists
 //!   (`kill(pid, 0)` says no such process), checked only where this process's own node id
 //!   decodes to this process's pid (else, e.g. in another pid namespace, nothing is removed);
-//! - its folder holds nothing but `iox2_node.details`: a node with a service or port tag is
-//!   left to iceoryx2, whose clean-up knows what the tags hold.
+//! - for the folder's removal, it holds nothing but `iox2_node.details`: a node with a
+//!   finished service or port tag is left to iceoryx2, whose clean-up knows what the tags hold.
 
 use std::path::Path;
 
@@ -26,6 +39,13 @@ const MONITOR_SUFFIXES: [&str; 3] = [
     ".node_monitor_context",
     ".node_monitor_owner_lock",
 ];
+
+/// The file mode iceoryx2's static storage creates a file in (owner read and write); a
+/// finished one is read-only (`INIT_PERMISSIONS` and `FINAL_PERMISSIONS` in iceoryx2-cal's
+/// `static_storage/file.rs`).
+const CREATION_MODE: u32 = 0o600;
+/// The endings of a node's tag files: `iox2_<service hash>.service_tag`, `iox2_<port id>.port_tag`.
+const TAG_SUFFIXES: [&str; 2] = [".service_tag", ".port_tag"];
 
 /// What to do with one node's files.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -45,12 +65,30 @@ fn verdict(
     alive: impl Fn(u32) -> bool,
     files: &[String],
 ) -> Verdict {
-    match pid {
-        None => Verdict::Alive,
-        Some(p) if p == own_pid || p == 0 || alive(p) => Verdict::Alive,
-        Some(_) if files.iter().all(|f| f == DETAILS) => Verdict::Abandoned,
-        Some(_) => Verdict::Registered,
+    if !dead(pid, own_pid, alive) {
+        Verdict::Alive
+    } else if files.iter().all(|f| f == DETAILS) {
+        Verdict::Abandoned
+    } else {
+        Verdict::Registered
     }
+}
+
+/// Whether node `pid` (None: the id decodes to no pid) is of a process that no longer exists,
+/// and neither ours nor pid 0.
+fn dead(pid: Option<u32>, own_pid: u32, alive: impl Fn(u32) -> bool) -> bool {
+    matches!(pid, Some(p) if p != own_pid && p != 0 && !alive(p))
+}
+
+/// Whether `name` in a node's folder, with `meta` (not following links), is a tag iceoryx2 was
+/// still creating: a regular file named like a tag, empty, still in the creation mode.
+fn is_unfinished_tag(name: &str, meta: &std::fs::Metadata) -> bool {
+    use std::os::unix::fs::PermissionsExt;
+    name.starts_with("iox2_")
+        && TAG_SUFFIXES.iter().any(|s| name.ends_with(s))
+        && meta.file_type().is_file()
+        && meta.len() == 0
+        && meta.permissions().mode() & 0o7777 == CREATION_MODE
 }
 
 /// The pid iceoryx2 encoded in node id `id`.
@@ -96,6 +134,33 @@ fn node_ids(nodes: &Path) -> Vec<u128> {
     ids.sort_unstable();
     ids.dedup();
     ids
+}
+
+/// Removes the tags dead nodes in `nodes` (iceoryx2's `nodes/` folder) were still creating when
+/// their process died (see the module docs); the number of tags removed. `own_pid` as for
+/// [`reap_abandoned_nodes`]. Run before iceoryx2's dead-node clean-up, which can then finish.
+pub(crate) fn remove_unfinished_tags(nodes: &Path, own_pid: u32) -> u64 {
+    if own_pid != std::process::id() {
+        return 0;
+    }
+    let mut removed = 0;
+    for id in node_ids(nodes) {
+        if !dead(node_pid(id), own_pid, process_exists) {
+            continue;
+        }
+        let Ok(entries) = std::fs::read_dir(nodes.join(id.to_string())) else {
+            continue;
+        };
+        for entry in entries.filter_map(|e| e.ok()) {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let unfinished = std::fs::symlink_metadata(entry.path())
+                .is_ok_and(|meta| is_unfinished_tag(&name, &meta));
+            if unfinished && std::fs::remove_file(entry.path()).is_ok() {
+                removed += 1;
+            }
+        }
+    }
+    removed
 }
 
 /// Removes the files of the abandoned nodes in `nodes` (iceoryx2's `nodes/` folder); the
@@ -221,6 +286,60 @@ mod tests {
         );
         // A real id of a node from a hil run (the executor, pid 769).
         assert_eq!(node_pid(14187329313020607201282), Some(769));
+    }
+
+    /// Makes `name` in `dir` as iceoryx2 makes a tag: empty, in `mode`.
+    fn tag(dir: &Path, name: &str, mode: u32) {
+        use std::os::unix::fs::PermissionsExt;
+        let path = dir.join(name);
+        std::fs::write(&path, b"").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).unwrap();
+    }
+
+    #[test]
+    fn only_tags_still_in_the_creation_mode_of_dead_nodes_are_removed() {
+        let dir = std::env::temp_dir().join(format!("pmc-reap-tags-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let service = "iox2_a16a608f16da9796c0fa13d6c0307ef1f09539aa.service_tag";
+        let port = "iox2_158456580997878843474068904880.port_tag";
+        // A dead node with one tag of each kind unfinished, one finished, and other files.
+        let dead_node = dir.join(id_with_pid(dead_pid()).to_string());
+        std::fs::create_dir_all(&dead_node).unwrap();
+        tag(&dead_node, service, 0o600);
+        tag(&dead_node, port, 0o600);
+        tag(
+            &dead_node,
+            "iox2_79228178157902325549881098246.port_tag",
+            0o400,
+        );
+        tag(&dead_node, DETAILS, 0o600);
+        tag(&dead_node, "iox2_other.service_tag_not", 0o600);
+        std::fs::write(dead_node.join("iox2_full.port_tag"), b"x").unwrap();
+        // The same unfinished tags in a live process's node (this one's parent's).
+        let live_node = dir.join(id_with_pid(std::os::unix::process::parent_id()).to_string());
+        std::fs::create_dir_all(&live_node).unwrap();
+        tag(&live_node, service, 0o600);
+        tag(&live_node, port, 0o600);
+
+        assert_eq!(remove_unfinished_tags(&dir, std::process::id() + 1), 0);
+        assert_eq!(remove_unfinished_tags(&dir, std::process::id()), 2);
+        let mut left: Vec<String> = std::fs::read_dir(&dead_node)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        left.sort();
+        assert_eq!(
+            left,
+            [
+                "iox2_79228178157902325549881098246.port_tag",
+                "iox2_full.port_tag",
+                "iox2_node.details",
+                "iox2_other.service_tag_not",
+            ]
+        );
+        assert!(live_node.join(service).exists() && live_node.join(port).exists());
+        assert_eq!(remove_unfinished_tags(&dir, std::process::id()), 0);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
