@@ -153,6 +153,14 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
         "{received} frames received < 4 TPDOs x {ticks} ticks (startup SDO answers: {sdo})"
     );
 
+    // The settled ticks (SETTLE_TICKS on time before them) must be most of the run, or the
+    // settled tracking torque below says little.
+    let settled_ticks = num(&s, "settled_ticks") as u64;
+    let streamed = num(&s, "streamed_ticks") as u64;
+    assert!(
+        2 * settled_ticks >= streamed,
+        "{settled_ticks} of {streamed} streamed ticks settled: too few on time to judge"
+    );
     let motors = s["motors"].as_array().expect("motors");
     assert_eq!(motors.len(), 4);
     for m in motors {
@@ -171,8 +179,15 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
             "{name}: least margin {least} N m vs predicted {predicted} N m: off by more than \
              the largest tracking torque {tracking} N m"
         );
-        // The tracking term is a correction, not the torque: it stays well under the peak.
-        assert!(tracking < 1.0, "{name}: tracking torque {tracking} N m");
+        // The tracking term is a correction, not the torque: once the servo has settled from
+        // skipped or late ticks (a loaded guest has bursts of them; right after one the term
+        // recovers the extrapolated target, 1.15 N m seen after 17 skipped ticks), it stays
+        // well under the peak.
+        let settled = num(m, "max_settled_tracking_torque_nm");
+        assert!(
+            settled <= tracking && settled < 1.0,
+            "{name}: settled tracking torque {settled} N m (all ticks: {tracking} N m)"
+        );
         assert!(
             least > 0.0,
             "{name}: the torque saturated (least margin {least})"

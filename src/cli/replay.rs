@@ -59,6 +59,9 @@ struct MotorSummary {
     max_tracking_error_rad: f64,
     /// max |tau_actual(k + 1) - tau_ff(k)|: the servo model's tracking term (plus rounding).
     max_tracking_torque_nm: f64,
+    /// The same over the settled ticks only ([`SETTLE_TICKS`] on time before them): what the
+    /// feed-forward leaves to the servo, without its recovery from skipped or late ticks.
+    max_settled_tracking_torque_nm: f64,
     /// least_margin - predicted_margin_at_ticks.
     margin_vs_prediction_nm: f64,
 }
@@ -87,6 +90,8 @@ struct Summary {
     telemetry_lost: u64,
     telemetry_dropped: u64,
     streamed_ticks: u64,
+    /// Streamed tick pairs judged after [`SETTLE_TICKS`] on time (the settled tracking torque's).
+    settled_ticks: u64,
     bad_frames: u64,
     motors: Vec<MotorSummary>,
 }
@@ -287,8 +292,8 @@ fn print_summary(s: &Summary) {
         s.cycles, s.ticks_per_cycle, s.executor_cycles, s.executor_stop
     );
     println!(
-        "  ticks            {} ({} streamed the table)",
-        s.ticks, s.streamed_ticks
+        "  ticks            {} ({} streamed the table, {} of them settled)",
+        s.ticks, s.streamed_ticks, s.settled_ticks
     );
     println!("  frames sent      {}", s.frames_sent);
     println!("  frames received  {}", s.frames_received);
@@ -303,11 +308,11 @@ fn print_summary(s: &Summary) {
         s.telemetry_samples, s.telemetry_lost, s.telemetry_dropped
     );
     println!(
-        "  motor   peak N m  predicted N m  at ticks N m  least margin N m  diff N m  tracking N m  max error rad"
+        "  motor   peak N m  predicted N m  at ticks N m  least margin N m  diff N m  tracking N m  settled N m  max error rad"
     );
     for m in &s.motors {
         println!(
-            "  {:<6} {:>9.4} {:>14.4} {:>13.4} {:>17.4} {:>9.4} {:>13.4} {:>14.5}",
+            "  {:<6} {:>9.4} {:>14.4} {:>13.4} {:>17.4} {:>9.4} {:>13.4} {:>12.4} {:>14.5}",
             m.name,
             m.peak_torque_nm,
             m.predicted_margin_nm,
@@ -315,10 +320,17 @@ fn print_summary(s: &Summary) {
             m.least_margin_nm,
             m.margin_vs_prediction_nm,
             m.max_tracking_torque_nm,
+            m.max_settled_tracking_torque_nm,
             m.max_tracking_error_rad
         );
     }
 }
+
+/// Ticks on time (none skipped, woken less than half a period late, every TPDO in) after which
+/// the servo has
+/// settled from a timing disturbance: drive-sim's servo (wn = 100 rad/s, zeta = 1) decays as
+/// e^(-wn t), to under 1 % in 50 ms, which is 5 ticks at 10 ms; twice that.
+const SETTLE_TICKS: u64 = 10;
 
 /// Collects the telemetry of the ticks that streamed the table.
 struct Accumulator {
@@ -329,6 +341,12 @@ struct Accumulator {
     lost: u64,
     last: Option<TelemetrySample>,
     seen_margin: bool,
+    /// Half the cell's period: a later wake-up disturbs the servo.
+    late_ns: u64,
+    /// Ticks on time in a row up to the last sample.
+    on_time: u64,
+    /// Tick pairs judged that were settled.
+    settled: u64,
 }
 
 impl Accumulator {
@@ -359,6 +377,9 @@ impl Accumulator {
             lost: 0,
             last: None,
             seen_margin: false,
+            late_ns: u64::from(cell.rt.period_us) * 500,
+            on_time: 0,
+            settled: 0,
         }
     }
 
@@ -371,6 +392,17 @@ impl Accumulator {
             // subscriber lost; the executor's deadline-miss count tells them apart.
             self.lost += s.tick - l.tick - 1;
         }
+        // On time: the next tick, none skipped, every drive's TPDO in (a late one means the
+        // drive, or the bus, was held up).
+        let in_step = self
+            .last
+            .is_some_and(|l| s.tick == l.tick + 1 && s.deadline_misses == l.deadline_misses)
+            && s.tpdo_missing == [0; 4];
+        self.on_time = if in_step && s.wake_latency_ns < self.late_ns {
+            self.on_time + 1
+        } else {
+            0
+        };
         self.last = Some(*s);
         let active = s.flags & FLAG_TABLE_ACTIVE != 0 && s.table_id != 0;
         // The TPDO read at tick k + 1 answers the setpoint of tick k.
@@ -378,11 +410,16 @@ impl Accumulator {
             && active
         {
             self.seen_margin = true;
+            let settled = self.on_time >= SETTLE_TICKS;
+            self.settled += u64::from(settled);
             for (j, m) in self.motors.iter_mut().enumerate() {
                 let err = (p.psi_set_rad[j] - s.psi_actual_rad[j]).abs();
                 m.max_tracking_error_rad = m.max_tracking_error_rad.max(err);
                 let track = (s.tau_actual_nm[j] - p.tau_ff_nm[j]).abs();
                 m.max_tracking_torque_nm = m.max_tracking_torque_nm.max(track);
+                if settled {
+                    m.max_settled_tracking_torque_nm = m.max_settled_tracking_torque_nm.max(track);
+                }
                 m.least_margin_nm = m.least_margin_nm.min(s.margin_nm[j]);
                 m.predicted_margin_at_ticks_nm = m
                     .predicted_margin_at_ticks_nm
@@ -411,6 +448,7 @@ impl Accumulator {
             telemetry_samples: self.samples,
             telemetry_dropped: last.telemetry_dropped,
             streamed_ticks: self.streamed,
+            settled_ticks: self.settled,
             bad_frames: last.bad_frames,
             motors,
             ..Summary::default()
@@ -599,6 +637,86 @@ impl Drop for Guard {
         if self.armed {
             let _ = self.child.kill();
             let _ = self.child.wait();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Method, PlanRequest, PmcConfig, plan_adept};
+
+    fn accumulator() -> Accumulator {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let cell = CellConfig::load(&root.join("rt-config/cell.toml")).unwrap();
+        let cfg = PmcConfig::load(&root.join("rt-config/pmc.toml")).unwrap();
+        let req = PlanRequest {
+            freq_hz: 1.0,
+            method: Method::Heuristic,
+            samples: 200,
+        };
+        let plan = plan_adept(&cfg, req).unwrap();
+        let period_s = f64::from(cell.rt.period_us) / 1e6;
+        let table = LookupTable::from_plan(&plan, &cfg.robot, period_s, 7).unwrap();
+        Accumulator::new(&cell, &table)
+    }
+
+    /// A streamed tick whose drive torque is `tau_ff + u` on every motor.
+    fn sample(tick: u64, misses: u64, latency_ns: u64, u: f64) -> TelemetrySample {
+        TelemetrySample {
+            flags: FLAG_TABLE_ACTIVE,
+            tick,
+            table_id: 7,
+            tau_ff_nm: [1.0; 4],
+            tau_actual_nm: [1.0 + u; 4],
+            margin_nm: [2.0; 4],
+            deadline_misses: misses,
+            wake_latency_ns: latency_ns,
+            ..TelemetrySample::default()
+        }
+    }
+
+    #[test]
+    fn the_settled_tracking_torque_leaves_out_the_ticks_after_a_skipped_late_or_silent_one() {
+        let mut acc = accumulator();
+        let late = acc.late_ns;
+        let mut tick = 0;
+        let feed = |acc: &mut Accumulator, tick: &mut u64, n, misses, latency, u| {
+            for _ in 0..n {
+                *tick += 1;
+                acc.add(&sample(*tick, misses, latency, u));
+            }
+        };
+        // 20 ticks on time with a small tracking term: the last 10 are settled.
+        feed(&mut acc, &mut tick, 20, 0, 1_000, 0.1);
+        // A skipped tick (a gap, one more deadline miss), then 5 recovering ticks with a large
+        // term: judged, but not settled.
+        tick += 1;
+        feed(&mut acc, &mut tick, 5, 1, 1_000, 2.0);
+        // 15 on time: settled again once 10 are on time.
+        feed(&mut acc, &mut tick, 15, 1, 1_000, 0.2);
+        // One tick woken late, then 3 with a large term: not settled.
+        feed(&mut acc, &mut tick, 1, 1, late, 0.2);
+        feed(&mut acc, &mut tick, 3, 1, 1_000, 3.0);
+        // 12 on time (the last 6 settled), then one with a drive's TPDO missing and 2 with a
+        // large term: not settled.
+        feed(&mut acc, &mut tick, 12, 1, 1_000, 0.1);
+        tick += 1;
+        acc.add(&TelemetrySample {
+            tpdo_missing: [0, 1, 0, 0],
+            ..sample(tick, 1, 1_000, 0.1)
+        });
+        feed(&mut acc, &mut tick, 2, 1, 1_000, 4.0);
+        let s = acc.finish();
+        // Settled: the first run's ticks 11-20 (10 on time before each), and the third run's
+        // last 10 (its 5 + the second run's 4 on time + itself: 10 from its 6th tick on).
+        assert_eq!(s.settled_ticks, 10 + 10 + 6);
+        for m in &s.motors {
+            assert!((m.max_tracking_torque_nm - 4.0).abs() < 1e-12, "{m:?}");
+            assert!(
+                (m.max_settled_tracking_torque_nm - 0.2).abs() < 1e-12,
+                "{m:?}"
+            );
         }
     }
 }
