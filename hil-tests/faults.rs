@@ -374,22 +374,26 @@ fn a_drive_leaving_operation_enabled_quick_stops_all_drives_in_the_next_cycle() 
 #[ignore = "needs a CAN bus"]
 fn a_silent_drive_quick_stops_all_drives_after_missed_tpdo_limit_cycles() {
     let _bus = require_bus();
+    // The limit is 20 periods (200 ms), not the shipped 3: in the UML guest the whole drive
+    // simulator is now and then held up for 5 periods (a CI run, 2026-12-17: all four drives'
+    // TPDOs missing 5 in a row before node 3 fell silent), which the exact count below would
+    // then measure instead of the fault.
     let (run, dump) = drive_sim_fault(
         "silent",
-        &[("missed-tpdo-limit", "5")],
+        &[("missed-tpdo-limit", "20")],
         &["--fault-silent", "3@#60"],
     );
     assert_stopped_for(
         &run,
-        "drive psi_2L (node 3): TPDO1 missing 5 cycles in a row",
+        "drive psi_2L (node 3): TPDO1 missing 20 cycles in a row",
     );
     let ticks = wire_ticks(&dump);
     let last_tpdo = dump.iter().rposition(|f| f.1 == 0x183).unwrap();
     let k = first_quick_stop(&ticks, last_tpdo);
     let n = syncs_between(&dump, last_tpdo, &ticks, k);
-    eprintln!("MEASURED silent: {n} unanswered SYNCs of node 3 before the quick stop (limit 5)");
+    eprintln!("MEASURED silent: {n} unanswered SYNCs of node 3 before the quick stop (limit 20)");
     // Skipped deadlines send no SYNC and count no miss: exactly the limit.
-    assert_eq!(n, 5);
+    assert_eq!(n, 20);
     // The silent node counts as stopped; the three others were quick-stopped and disabled.
     for j in [0, 1, 3] {
         let mut cws: Vec<u16> = ticks[k..].iter().map(|t| t.cw[j]).collect();
