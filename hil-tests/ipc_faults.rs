@@ -536,7 +536,7 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
     // - a connection between the executor's port and a dead planner's that iceoryx2 0.10 did
     //   not remove (a few KiB each; docs/ipc.md says which go with the executor's node).
     //   Reported with their names; any other segment fails, and so do more than one per ten
-    //   kills (the rate seen is about one per 900 kills; the bound catches a leak per kill).
+    //   kills (1 to 13 were seen in 12,000 kills; the bound catches a leak per kill).
     let root = format!("{}nodes", ipc_root_dir());
     let files_of = |n: &String| -> Vec<String> {
         let mut files: Vec<String> = std::fs::read_dir(&root)

@@ -13,9 +13,12 @@
 //!   later clean-up counted it failed; a CI run failed on two such nodes). pmc removes such tags
 //!   first (src/ipc/reap.rs, docs/ipc.md "Unfinished tags").
 //!
+//! Plus, ignored (minutes long), the kill sweep that measures how often each happens
+//! (docs/ipc.md, "What a killed planner can leave").
+//!
 //! Its own test binary: it reads and changes /dev/shm and iceoryx2's folder, where no other
 //! test of this package may create nodes or segments meanwhile (cargo runs test binaries one
-//! at a time); its two tests take turns (`ONE_AT_A_TIME`).
+//! at a time); its tests take turns (`ONE_AT_A_TIME`).
 
 use std::collections::BTreeSet;
 use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
@@ -29,14 +32,14 @@ use iceoryx2::config::Config;
 use iceoryx2::prelude::NodeBuilder;
 use iceoryx2::service::ipc_threadsafe;
 use peppermill::{
-    LookupTable, Method, PlanRequest, PmcConfig, TableReply, TableServer, ipc_root_dir, plan_adept,
-    write_file,
+    LookupTable, Method, PlanRequest, PmcConfig, TableReply, TableReplyError, TableServer,
+    ipc_root_dir, plan_adept, write_file,
 };
 
 const PMC: &str = env!("CARGO_BIN_EXE_pmc");
 /// Only turns a hang into a failure; nothing here asserts a duration.
 const SAFETY: Duration = Duration::from_secs(60);
-/// The two tests share /dev/shm and iceoryx2's folder: one at a time.
+/// The tests share /dev/shm and iceoryx2's folder: one at a time.
 static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 fn root() -> &'static Path {
@@ -133,10 +136,12 @@ impl Server {
                 }
                 if let Some((id, decoded)) = server.poll() {
                     let table_id = decoded.unwrap().header().table_id;
+                    // A planner killed after its send is gone by now, as the executor finds.
                     if answering {
-                        server
-                            .reply(id, TableReply::accepted(id, table_id))
-                            .unwrap();
+                        match server.reply(id, TableReply::accepted(id, table_id)) {
+                            Ok(()) | Err(TableReplyError::RequesterGone { .. }) => {}
+                            Err(e) => panic!("reply to {id:#x}: {e}"),
+                        }
                     }
                     if request_tx.send(table_id).is_err() {
                         return;
@@ -151,6 +156,30 @@ impl Server {
             answer,
             thread,
         }
+    }
+
+    /// A planner publishing `table` (id `id`) that is killed once its request is here, while it
+    /// waits for the reply: a real dead planner with its node, tags, port and connections.
+    fn kill_a_waiting_planner(&self, table: &Path, cell_toml: &Path, id: u64) {
+        let mut planner = publish(table, cell_toml).spawn().unwrap();
+        assert_eq!(self.requests.recv_timeout(SAFETY), Ok(id));
+        planner.kill().unwrap();
+        planner.wait().unwrap();
+    }
+
+    /// The next publish of `table` (id `id`), answered from now on: it goes through; its stderr.
+    fn publish_after_the_dead_planner(&self, table: &Path, cell_toml: &Path, id: u64) -> String {
+        self.answer.send(()).unwrap();
+        let out = finish(
+            publish(table, cell_toml).spawn().unwrap(),
+            "the publish after the dead planner",
+        );
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert!(out.status.success(), "{stdout}\n{stderr}");
+        assert_eq!(self.requests.recv_timeout(SAFETY), Ok(id));
+        assert!(stdout.contains("accepted by the executor"), "{stdout}");
+        stderr
     }
 
     fn stop(self) {
@@ -186,10 +215,7 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
     // A planner that sends and is killed while it waits: it leaves its node, its client port,
     // its data segment and its two connections with the server.
     let before = segments();
-    let mut planner = publish(&table_path, &cell_toml).spawn().unwrap();
-    assert_eq!(server.requests.recv_timeout(SAFETY), Ok(0x5e6));
-    planner.kill().unwrap();
-    planner.wait().unwrap();
+    server.kill_a_waiting_planner(&table_path, &cell_toml, 0x5e6);
     let left: Vec<String> = segments()
         .difference(&before)
         .filter(|n| n.ends_with(".connection"))
@@ -210,16 +236,7 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
     assert_eq!(std::fs::metadata(&zero).unwrap().len(), 0);
 
     // The next planner: its node's clean-up meets the zero-sized segment.
-    server.answer.send(()).unwrap();
-    let out = finish(
-        publish(&table_path, &cell_toml).spawn().unwrap(),
-        "the publish after the dead planner",
-    );
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{stderr}");
-    assert_eq!(server.requests.recv_timeout(SAFETY), Ok(0x5e6));
-    assert!(stdout.contains("accepted by the executor"), "{stdout}");
+    let stderr = server.publish_after_the_dead_planner(&table_path, &cell_toml, 0x5e6);
     // The dead planner's node was removed, nothing failed, and its segments are gone.
     assert!(
         stderr.contains("node ready (1 dead nodes cleaned, 0 failed, "),
@@ -246,10 +263,7 @@ fn a_dead_planners_unfinished_tag_is_removed_and_its_node_cleaned_up() {
     // A real dead planner: killed while it waits for its reply, with its node, its tags, its
     // port and its connections in place.
     let before = node_dirs();
-    let mut planner = publish(&table_path, &cell_toml).spawn().unwrap();
-    assert_eq!(server.requests.recv_timeout(SAFETY), Ok(0x7a9));
-    planner.kill().unwrap();
-    planner.wait().unwrap();
+    server.kill_a_waiting_planner(&table_path, &cell_toml, 0x7a9);
     let new: Vec<String> = node_dirs().difference(&before).cloned().collect();
     assert_eq!(new.len(), 1, "the dead planner's node: {new:?}");
     let nodes = PathBuf::from(format!("{}nodes", ipc_root_dir()));
@@ -288,16 +302,7 @@ fn a_dead_planners_unfinished_tag_is_removed_and_its_node_cleaned_up() {
     );
 
     // The next publish: pmc removes the tag, iceoryx2's clean-up then removes the node.
-    server.answer.send(()).unwrap();
-    let out = finish(
-        publish(&table_path, &cell_toml).spawn().unwrap(),
-        "the publish after the dead planner",
-    );
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "{stdout}\n{stderr}");
-    assert_eq!(server.requests.recv_timeout(SAFETY), Ok(0x7a9));
-    assert!(stdout.contains("accepted by the executor"), "{stdout}");
+    let stderr = server.publish_after_the_dead_planner(&table_path, &cell_toml, 0x7a9);
     let line = stderr
         .lines()
         .find(|l| l.contains("node ready"))
@@ -317,6 +322,74 @@ fn a_dead_planners_unfinished_tag_is_removed_and_its_node_cleaned_up() {
         monitor.is_empty(),
         "the dead node's monitor left: {monitor:?}"
     );
+    server.stop();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The measurement behind docs/ipc.md "What a killed planner can leave" (minutes long, so not
+/// in CI): `SWEEPS=200 cargo test --test ipc_stale_segment -- --ignored --nocapture`. Each
+/// sweep kills 60 planners at random moments across 1.2 whole publishes, then publishes once
+/// more: that publish's clean-up fails on nothing, and no dead planner's node is left. The
+/// connections iceoryx2 0.10 leaves are counted and printed, not judged.
+#[test]
+#[ignore = "a measurement, minutes long: docs/ipc.md"]
+fn planners_killed_at_random_moments_leave_no_dead_node() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let cell = format!("k{}", std::process::id());
+    let (dir, table_path, cell_toml) = cell_and_table(&cell, 0x5a3);
+    let server = Server::start(&cell);
+    server.answer.send(()).unwrap();
+    let publish_once = || {
+        let out = finish(
+            publish(&table_path, &cell_toml).spawn().unwrap(),
+            "a publish after a sweep",
+        );
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(
+            out.status.success() && stdout.contains("accepted by the executor"),
+            "{stdout}\n{stderr}"
+        );
+        stderr
+    };
+    let start = Instant::now();
+    publish_once();
+    let whole = start.elapsed();
+    let nodes_before = node_dirs();
+    let segments_before = segments();
+    let sweeps: u64 = std::env::var("SWEEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
+    // xorshift64: delays that differ from run to run (seeded by the pid), no extra crate.
+    let mut seed = 0x9e37_79b9_7f4a_7c15_u64 ^ u64::from(std::process::id());
+    for sweep in 0..sweeps {
+        for _ in 0..60 {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            let delay = whole.mul_f64(1.2 * (seed % 10_000) as f64 / 10_000.0);
+            let mut planner = publish(&table_path, &cell_toml).spawn().unwrap();
+            thread::sleep(delay);
+            let _ = planner.kill();
+            planner.wait().unwrap();
+        }
+        let stderr = publish_once();
+        while server.requests.try_recv().is_ok() {}
+        let line = stderr
+            .lines()
+            .find(|l| l.contains("node ready"))
+            .unwrap_or_else(|| panic!("no node line: {stderr}"))
+            .to_string();
+        let left: Vec<String> = node_dirs().difference(&nodes_before).cloned().collect();
+        let connections = segments()
+            .difference(&segments_before)
+            .filter(|n| n.ends_with(".connection"))
+            .count();
+        eprintln!("sweep {sweep}: {line}; {connections} connections left so far");
+        assert!(line.contains(" 0 failed, "), "sweep {sweep}: {line}");
+        assert!(left.is_empty(), "sweep {sweep}: nodes left {left:?}");
+    }
     server.stop();
     let _ = std::fs::remove_dir_all(&dir);
 }
