@@ -153,7 +153,7 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
         "{received} frames received < 4 TPDOs x {ticks} ticks (startup SDO answers: {sdo})"
     );
 
-    // The settled ticks (SETTLE_TICKS on time before them) must be most of the run, or the
+    // The settled ticks (100 ms on time before them: 10 ticks here) must be most of the run, or the
     // settled tracking torque below says little.
     let settled_ticks = num(&s, "settled_ticks") as u64;
     let streamed = num(&s, "streamed_ticks") as u64;

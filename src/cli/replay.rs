@@ -59,7 +59,7 @@ struct MotorSummary {
     max_tracking_error_rad: f64,
     /// max |tau_actual(k + 1) - tau_ff(k)|: the servo model's tracking term (plus rounding).
     max_tracking_torque_nm: f64,
-    /// The same over the settled ticks only ([`SETTLE_TICKS`] on time before them): what the
+    /// The same over the settled ticks only ([`SETTLE_US`] on time before them): what the
     /// feed-forward leaves to the servo, without its recovery from skipped or late ticks.
     max_settled_tracking_torque_nm: f64,
     /// least_margin - predicted_margin_at_ticks.
@@ -90,7 +90,7 @@ struct Summary {
     telemetry_lost: u64,
     telemetry_dropped: u64,
     streamed_ticks: u64,
-    /// Streamed tick pairs judged after [`SETTLE_TICKS`] on time (the settled tracking torque's).
+    /// Streamed tick pairs judged after [`SETTLE_US`] on time (the settled tracking torque's).
     settled_ticks: u64,
     bad_frames: u64,
     motors: Vec<MotorSummary>,
@@ -326,11 +326,11 @@ fn print_summary(s: &Summary) {
     }
 }
 
-/// Ticks on time (none skipped, woken less than half a period late, every TPDO in) after which
-/// the servo has
-/// settled from a timing disturbance: drive-sim's servo (wn = 100 rad/s, zeta = 1) decays as
-/// e^(-wn t), to under 1 % in 50 ms, which is 5 ticks at 10 ms; twice that.
-const SETTLE_TICKS: u64 = 10;
+/// How long the loop must have been on time (no tick skipped, woken less than half a period
+/// late, every TPDO in) before a tick counts as settled. drive-sim's servo (wn = 100 rad/s,
+/// zeta = 1) recovers from a step as (1 + wn t) e^(-wn t): 4 % left after 50 ms, 0.05 % after
+/// 100 ms. At the hil-tests' 10 ms period that is 10 ticks.
+const SETTLE_US: u64 = 100_000;
 
 /// Collects the telemetry of the ticks that streamed the table.
 struct Accumulator {
@@ -343,6 +343,8 @@ struct Accumulator {
     seen_margin: bool,
     /// Half the cell's period: a later wake-up disturbs the servo.
     late_ns: u64,
+    /// [`SETTLE_US`] in ticks of the cell's period.
+    settle_ticks: u64,
     /// Ticks on time in a row up to the last sample.
     on_time: u64,
     /// Tick pairs judged that were settled.
@@ -378,6 +380,7 @@ impl Accumulator {
             last: None,
             seen_margin: false,
             late_ns: u64::from(cell.rt.period_us) * 500,
+            settle_ticks: SETTLE_US.div_ceil(u64::from(cell.rt.period_us).max(1)),
             on_time: 0,
             settled: 0,
         }
@@ -410,7 +413,7 @@ impl Accumulator {
             && active
         {
             self.seen_margin = true;
-            let settled = self.on_time >= SETTLE_TICKS;
+            let settled = self.on_time >= self.settle_ticks;
             self.settled += u64::from(settled);
             for (j, m) in self.motors.iter_mut().enumerate() {
                 let err = (p.psi_set_rad[j] - s.psi_actual_rad[j]).abs();
@@ -646,9 +649,11 @@ mod tests {
     use super::*;
     use crate::{Method, PlanRequest, PmcConfig, plan_adept};
 
+    /// An accumulator for a 10 ms cell, as the hil-tests run: 10 ticks to settle.
     fn accumulator() -> Accumulator {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let cell = CellConfig::load(&root.join("rt-config/cell.toml")).unwrap();
+        let mut cell = CellConfig::load(&root.join("rt-config/cell.toml")).unwrap();
+        cell.rt.period_us = 10_000;
         let cfg = PmcConfig::load(&root.join("rt-config/pmc.toml")).unwrap();
         let req = PlanRequest {
             freq_hz: 1.0,
@@ -679,6 +684,7 @@ mod tests {
     #[test]
     fn the_settled_tracking_torque_leaves_out_the_ticks_after_a_skipped_late_or_silent_one() {
         let mut acc = accumulator();
+        assert_eq!(acc.settle_ticks, 10);
         let late = acc.late_ns;
         let mut tick = 0;
         let feed = |acc: &mut Accumulator, tick: &mut u64, n, misses, latency, u| {
