@@ -24,7 +24,7 @@ use std::collections::BTreeSet;
 use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
-use std::sync::{Mutex, mpsc};
+use std::sync::{Mutex, MutexGuard, mpsc};
 use std::thread;
 use std::time::{Duration, Instant};
 
@@ -107,6 +107,38 @@ fn cell_and_table(cell: &str, table_id: u64) -> (PathBuf, PathBuf, PathBuf) {
     )
     .unwrap();
     (dir, table_path, cell_toml)
+}
+
+/// One test's cell and table; holds the test's turn (`ONE_AT_A_TIME`) and removes its folder
+/// when dropped.
+struct Case {
+    _turn: MutexGuard<'static, ()>,
+    dir: PathBuf,
+    table: PathBuf,
+    cell_toml: PathBuf,
+}
+
+impl Case {
+    /// Waits for the turn, makes the cell `<letter><pid>` with a table of id `table_id`, and
+    /// starts this process serving it.
+    fn start(letter: char, table_id: u64) -> (Self, Server) {
+        let turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+        let cell = format!("{letter}{}", std::process::id());
+        let (dir, table, cell_toml) = cell_and_table(&cell, table_id);
+        let case = Self {
+            _turn: turn,
+            dir,
+            table,
+            cell_toml,
+        };
+        (case, Server::start(&cell))
+    }
+}
+
+impl Drop for Case {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }
 
 /// This process playing the executor of `cell`: a thread polls its server and reports each
@@ -207,15 +239,12 @@ fn finish(mut child: std::process::Child, what: &str) -> Output {
 
 #[test]
 fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_through() {
-    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let cell = format!("z{}", std::process::id());
-    let (dir, table_path, cell_toml) = cell_and_table(&cell, 0x5e6);
-    let server = Server::start(&cell);
+    let (case, server) = Case::start('z', 0x5e6);
 
     // A planner that sends and is killed while it waits: it leaves its node, its client port,
     // its data segment and its two connections with the server.
     let before = segments();
-    server.kill_a_waiting_planner(&table_path, &cell_toml, 0x5e6);
+    server.kill_a_waiting_planner(&case.table, &case.cell_toml, 0x5e6);
     let left: Vec<String> = segments()
         .difference(&before)
         .filter(|n| n.ends_with(".connection"))
@@ -236,7 +265,7 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
     assert_eq!(std::fs::metadata(&zero).unwrap().len(), 0);
 
     // The next planner: its node's clean-up meets the zero-sized segment.
-    let stderr = server.publish_after_the_dead_planner(&table_path, &cell_toml, 0x5e6);
+    let stderr = server.publish_after_the_dead_planner(&case.table, &case.cell_toml, 0x5e6);
     // The dead planner's node was removed, nothing failed, and its segments are gone.
     assert!(
         stderr.contains("node ready (1 dead nodes cleaned, 0 failed, "),
@@ -250,20 +279,17 @@ fn a_dead_planners_zero_sized_segment_is_cleaned_up_and_the_next_publish_goes_th
         );
     }
     server.stop();
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(case);
 }
 
 #[test]
 fn a_dead_planners_unfinished_tag_is_removed_and_its_node_cleaned_up() {
-    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let cell = format!("u{}", std::process::id());
-    let (dir, table_path, cell_toml) = cell_and_table(&cell, 0x7a9);
-    let server = Server::start(&cell);
+    let (case, server) = Case::start('u', 0x7a9);
 
     // A real dead planner: killed while it waits for its reply, with its node, its tags, its
     // port and its connections in place.
     let before = node_dirs();
-    server.kill_a_waiting_planner(&table_path, &cell_toml, 0x7a9);
+    server.kill_a_waiting_planner(&case.table, &case.cell_toml, 0x7a9);
     let new: Vec<String> = node_dirs().difference(&before).cloned().collect();
     assert_eq!(new.len(), 1, "the dead planner's node: {new:?}");
     let nodes = PathBuf::from(format!("{}nodes", ipc_root_dir()));
@@ -302,7 +328,7 @@ fn a_dead_planners_unfinished_tag_is_removed_and_its_node_cleaned_up() {
     );
 
     // The next publish: pmc removes the tag, iceoryx2's clean-up then removes the node.
-    let stderr = server.publish_after_the_dead_planner(&table_path, &cell_toml, 0x7a9);
+    let stderr = server.publish_after_the_dead_planner(&case.table, &case.cell_toml, 0x7a9);
     let line = stderr
         .lines()
         .find(|l| l.contains("node ready"))
@@ -323,7 +349,7 @@ fn a_dead_planners_unfinished_tag_is_removed_and_its_node_cleaned_up() {
         "the dead node's monitor left: {monitor:?}"
     );
     server.stop();
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(case);
 }
 
 /// The measurement behind docs/ipc.md "What a killed planner can leave" (minutes long, so not
@@ -334,14 +360,11 @@ fn a_dead_planners_unfinished_tag_is_removed_and_its_node_cleaned_up() {
 #[test]
 #[ignore = "a measurement, minutes long: docs/ipc.md"]
 fn planners_killed_at_random_moments_leave_no_dead_node() {
-    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
-    let cell = format!("k{}", std::process::id());
-    let (dir, table_path, cell_toml) = cell_and_table(&cell, 0x5a3);
-    let server = Server::start(&cell);
+    let (case, server) = Case::start('k', 0x5a3);
     server.answer.send(()).unwrap();
     let publish_once = || {
         let out = finish(
-            publish(&table_path, &cell_toml).spawn().unwrap(),
+            publish(&case.table, &case.cell_toml).spawn().unwrap(),
             "a publish after a sweep",
         );
         let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
@@ -369,7 +392,7 @@ fn planners_killed_at_random_moments_leave_no_dead_node() {
             seed ^= seed >> 7;
             seed ^= seed << 17;
             let delay = whole.mul_f64(1.2 * (seed % 10_000) as f64 / 10_000.0);
-            let mut planner = publish(&table_path, &cell_toml).spawn().unwrap();
+            let mut planner = publish(&case.table, &case.cell_toml).spawn().unwrap();
             thread::sleep(delay);
             let _ = planner.kill();
             planner.wait().unwrap();
@@ -391,5 +414,5 @@ fn planners_killed_at_random_moments_leave_no_dead_node() {
         assert!(left.is_empty(), "sweep {sweep}: nodes left {left:?}");
     }
     server.stop();
-    let _ = std::fs::remove_dir_all(&dir);
+    drop(case);
 }
