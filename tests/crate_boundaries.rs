@@ -106,6 +106,7 @@ fn the_workspace_has_one_crate_per_boundary() {
     let expected = [
         "pmc",
         "pmc-config",
+        "pmc-dynamics",
         "pmc-model",
         "pmc-proto",
         "pmc-rt",
@@ -129,6 +130,11 @@ fn the_executor_crate_links_no_solver_tui_plotting_or_recorder() {
     // The drive simulator runs beside the executor on a test bench: the same rule.
     let found = g.forbidden_in("pmc-sim", &FORBIDDEN_IN_RT);
     assert!(found.is_empty(), "pmc-sim depends on {found:#?}");
+    // drive-sim's twin moves the robot by the model (pmc-dynamics), never by the planner: what
+    // the planner gets wrong must not be shared by the plant that is to show it.
+    let found = g.forbidden_in("pmc-sim", &["pmc-model"]);
+    assert!(found.is_empty(), "pmc-sim depends on {found:#?}");
+    assert!(g.forbidden_in("pmc-dynamics", &FORBIDDEN_IN_RT).is_empty());
     // And the check sees a dependency when there is one: the planner does use clarabel.
     assert_eq!(
         g.forbidden_in("pmc-model", &FORBIDDEN_IN_RT),

@@ -1,13 +1,13 @@
-//! The Peppermill Carrier's model and its planner: kinematics and exact inverse dynamics
-//! (`model`), paths and timing laws (`trajectory`), the four schedulers (`schedule`: none, the
-//! paper's heuristic, optimal, smooth) and tables from plans (`table_build`).
+//! The Peppermill Carrier's planner on its model (pmc-dynamics: kinematics and exact inverse
+//! dynamics, re-exported here): paths and timing laws (`trajectory`), the four schedulers
+//! (`schedule`: none, the paper's heuristic, optimal, smooth) and tables from plans
+//! (`table_build`).
 //!
 //! Data flows robot file (pmc-config) -> `model` -> `trajectory` -> `schedule` ->
 //! [`table_from_plan`] -> a pmc-table `LookupTable`; see docs/ARCHITECTURE.md. Pure code: values
 //! in, values out; the only file read is a waypoint file ([`load_waypoint_cycle`]). Modules are
 //! private; the public surface is this block.
 
-mod model;
 mod schedule;
 mod table_build;
 mod trajectory;
@@ -15,9 +15,26 @@ mod trajectory;
 // The configuration as this crate's modules name it (`crate::config::...`).
 use pmc_config as config;
 
+/// The robot model (pmc-dynamics) as this crate's modules name it (`crate::model::...`).
+mod model {
+    pub use pmc_dynamics::*;
+
+    #[cfg(test)]
+    pub(crate) mod test_robot {
+        use pmc_config::PmcConfig;
+
+        /// The repository's `rt-config/pmc.toml`.
+        pub fn config() -> PmcConfig {
+            let path =
+                std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../rt-config/pmc.toml");
+            PmcConfig::load(&path).expect("rt-config/pmc.toml loads")
+        }
+    }
+}
+
 pub use model::{
     BodyEnergy, Dynamics, ForwardKinematicsOptions, JointState, Kinematics, ModelError,
-    PathDynamicsPoint,
+    MotorEquations, PathDynamicsPoint,
 };
 pub use pmc_config::{Geometry, Inertia, Payload, Pose, Robot};
 pub use pmc_proto::{MOTOR_NAMES, MotorVector};

@@ -8,6 +8,12 @@
 //!
 //! Body velocities and accelerations come from one second-order dual evaluation along the
 //! motion; the Jacobians from one gradient evaluation at the pose.
+//!
+//! Forward dynamics ([`Dynamics::motor_equations`]) writes the same equations in motor
+//! coordinates, `M(x) psi_ddot + h(x, x_dot) = tau`, with
+//! `M = P^-T M_x P^-1 + J_eq I` (`P = dpsi/dx`, `M_x = sum_b m_b J_b^T J_b + I_b J_theta_b^T
+//! J_theta_b`, symmetric positive definite) and `h = P^-T (Q_x(x, x_dot, 0) - M_x P^-1 c)`,
+//! `c` the motor accelerations of the motion with `x_ddot = 0`: the torque at `psi_ddot = 0`.
 
 use nalgebra::{Matrix4, Vector4};
 use num_dual::{Dual2_64, DualSVec64};
@@ -75,6 +81,121 @@ pub trait Dynamics {
 
     /// Kinetic and potential energy at pose `x` moving with `x_dot` (for power-balance checks).
     fn energy(&self, x: &Pose, x_dot: &Pose) -> Result<BodyEnergy, ModelError>;
+
+    /// The equations of motion in motor coordinates at pose `x` moving with `x_dot`:
+    /// `M psi_ddot + h = tau` (the module documentation gives `M` and `h`).
+    fn motor_equations(&self, x: &Pose, x_dot: &Pose) -> Result<MotorEquations, ModelError>;
+
+    /// Forward dynamics: the pose acceleration `x_ddot` that the motor torques `tau` give at
+    /// pose `x` moving with `x_dot` (the inverse of [`inverse_dynamics`](Self::inverse_dynamics)).
+    fn forward_dynamics(
+        &self,
+        x: &Pose,
+        x_dot: &Pose,
+        tau: &MotorVector,
+    ) -> Result<Pose, ModelError> {
+        let eq = self.motor_equations(x, x_dot)?;
+        let psi_ddot = eq.motor_accelerations(tau, [false; 4])?;
+        eq.pose_acceleration(&psi_ddot)
+    }
+}
+
+/// The equations of motion in motor coordinates at one state, `M psi_ddot + h = tau`
+/// ([`Dynamics::motor_equations`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotorEquations {
+    /// The pose the equations hold at.
+    pub pose: Pose,
+    /// `M`, the mass matrix in motor coordinates (kg m^2): symmetric positive definite, the
+    /// motors' own inertia `J_eq` on its diagonal included.
+    pub mass: Matrix4<f64>,
+    /// `h`, the torque at `psi_ddot = 0`: velocity products, gravity and the payload's wrench
+    /// (N m).
+    pub bias: Vector4<f64>,
+    /// `P = dpsi/dx`, the motor angles' Jacobian at the pose.
+    pub dpsi_dx: Matrix4<f64>,
+    /// `c`, the motor accelerations of the motion when `x_ddot = 0` (rad/s^2).
+    pub convective: Vector4<f64>,
+    /// The motor speeds `psi_dot = P x_dot` (rad/s).
+    pub psi_dot: MotorVector,
+}
+
+impl MotorEquations {
+    /// The motor accelerations the torques `tau` give, with the motors marked in `held` kept
+    /// at `psi_ddot = 0` (a holding brake: the constraint torque it takes is not returned).
+    ///
+    /// Solves `M_ff psi_ddot_f = tau_f - h_f` over the free motors by Cholesky.
+    pub fn motor_accelerations(
+        &self,
+        tau: &MotorVector,
+        held: [bool; 4],
+    ) -> Result<MotorVector, ModelError> {
+        // The free motors' indices, in order; `n` of them.
+        let mut free = [0usize; 4];
+        let mut n = 0;
+        for (j, &h) in held.iter().enumerate() {
+            if !h {
+                free[n] = j;
+                n += 1;
+            }
+        }
+        let free = &free[..n];
+        let mut psi_ddot = [0.0; 4];
+        if n == 0 {
+            return Ok(psi_ddot);
+        }
+        // The free block in the top left corner, the identity below it: the Cholesky factor of
+        // the whole 4 x 4 solves the free block and leaves zeros for the held rows.
+        let mut mff = Matrix4::<f64>::identity();
+        let mut rhs = Vector4::<f64>::zeros();
+        for (a, &i) in free.iter().enumerate() {
+            rhs[a] = tau[i] - self.bias[i];
+            for (b, &j) in free.iter().enumerate() {
+                mff[(a, b)] = self.mass[(i, j)];
+            }
+        }
+        let Some(chol) = mff.cholesky() else {
+            return Err(ModelError::Singular {
+                pose: self.pose,
+                cond: f64::INFINITY,
+            });
+        };
+        let sol = chol.solve(&rhs);
+        for (a, &i) in free.iter().enumerate() {
+            psi_ddot[i] = sol[a];
+        }
+        if psi_ddot.iter().all(|v| v.is_finite()) {
+            Ok(psi_ddot)
+        } else {
+            Err(ModelError::Singular {
+                pose: self.pose,
+                cond: f64::INFINITY,
+            })
+        }
+    }
+
+    /// The pose acceleration of motor accelerations `psi_ddot`: `x_ddot = P^-1 (psi_ddot - c)`.
+    pub fn pose_acceleration(&self, psi_ddot: &MotorVector) -> Result<Pose, ModelError> {
+        let rhs = Vector4::from(*psi_ddot) - self.convective;
+        match self.dpsi_dx.lu().solve(&rhs) {
+            Some(v) if v.iter().all(|c| c.is_finite()) => Ok([v[0], v[1], v[2], v[3]]),
+            _ => Err(ModelError::Singular {
+                pose: self.pose,
+                cond: f64::INFINITY,
+            }),
+        }
+    }
+
+    /// The pose velocity of motor speeds `psi_dot`: `x_dot = P^-1 psi_dot`.
+    pub fn pose_velocity(&self, psi_dot: &MotorVector) -> Result<Pose, ModelError> {
+        match self.dpsi_dx.lu().solve(&Vector4::from(*psi_dot)) {
+            Some(v) if v.iter().all(|c| c.is_finite()) => Ok([v[0], v[1], v[2], v[3]]),
+            _ => Err(ModelError::Singular {
+                pose: self.pose,
+                cond: f64::INFINITY,
+            }),
+        }
+    }
 }
 
 /// The pieces [`Dynamics`] is built of: masses, inertias, pose Jacobians and forces of the body
@@ -167,6 +288,53 @@ impl Dynamics for Robot {
         let psi_dot = self.drive_jacobian() * Vector4::from(b.d.map(|v| v.v1));
         kinetic += 0.5 * self.inertia.motor_inertia * psi_dot.norm_squared();
         Ok(BodyEnergy { kinetic, potential })
+    }
+
+    fn motor_equations(&self, x: &Pose, x_dot: &Pose) -> Result<MotorEquations, ModelError> {
+        check_finite("pose", x)?;
+        check_finite("pose velocity", x_dot)?;
+        let jac = self.pose_jacobians(x)?;
+        let singular = ModelError::Singular {
+            pose: *x,
+            cond: f64::INFINITY,
+        };
+        let p_inv = jac.dpsi_dx.try_inverse().ok_or(singular)?;
+        // M_x = sum_b m_b J_b^T J_b + I_b J_theta_b^T J_theta_b: the kinetic energy's matrix in
+        // pose coordinates.
+        let masses = self.point_masses();
+        let inertias = self.rotational_inertias();
+        let mut m_x = Matrix4::<f64>::zeros();
+        for (k, rows) in jac.points.iter().enumerate() {
+            for row in rows {
+                let r = Vector4::from(*row);
+                m_x += r * r.transpose() * masses[k];
+            }
+        }
+        for (k, row) in jac.angles.iter().enumerate() {
+            let r = Vector4::from(*row);
+            m_x += r * r.transpose() * inertias[k];
+        }
+        let mass_bodies = p_inv.transpose() * m_x * p_inv;
+        // Symmetric by construction; averaging removes the rounding's asymmetry so that the
+        // Cholesky factor is the exact one of a symmetric matrix.
+        let mass = (mass_bodies + mass_bodies.transpose()) * 0.5
+            + Matrix4::identity() * self.inertia.motor_inertia;
+        // Q_x and the motor accelerations of the motion with x_ddot = 0.
+        let (q0, convective) = self.generalised_force(&jac, x, x_dot, &[0.0; 4], true)?;
+        let bias = p_inv.transpose() * (q0 - m_x * (p_inv * convective));
+        let psi_dot = jac.dpsi_dx * Vector4::from(*x_dot);
+        let values = mass.iter().chain(bias.iter()).chain(convective.iter());
+        if !values.copied().all(f64::is_finite) {
+            return Err(singular);
+        }
+        Ok(MotorEquations {
+            pose: *x,
+            mass,
+            bias,
+            dpsi_dx: jac.dpsi_dx,
+            convective,
+            psi_dot: [psi_dot[0], psi_dot[1], psi_dot[2], psi_dot[3]],
+        })
     }
 }
 
@@ -283,8 +451,10 @@ impl BodyTerms for Robot {
 
 #[cfg(test)]
 mod tests {
+    use nalgebra::Vector4;
+
     use crate::Dynamics;
-    use crate::model::test_robot::reference;
+    use crate::test_robot::reference;
 
     #[test]
     fn static_torque_at_pick_matches_spec() {
@@ -315,6 +485,87 @@ mod tests {
                 "{via} vs {}",
                 tau[j]
             );
+        }
+    }
+
+    /// A state inside the Adept cycle's neighbourhood of the workspace: pose within 8 cm of the
+    /// cycle's centre (phi anywhere in a turn and a half), speeds up to 2 m/s and 30 rad/s,
+    /// accelerations up to 50 m/s^2 and 500 rad/s^2.
+    fn state() -> impl proptest::strategy::Strategy<Value = ([f64; 4], [f64; 4], [f64; 4])> {
+        use proptest::prelude::*;
+        let pose = (-0.08..0.08f64, -0.08..0.08f64, -0.06..0.06f64, -3.0..6.0f64)
+            .prop_map(|(a, b, c, d)| [0.25 + a, 0.30 + b, -0.40 + c, d]);
+        let vel = (-2.0..2.0f64, -2.0..2.0f64, -2.0..2.0f64, -30.0..30.0f64)
+            .prop_map(|(a, b, c, d)| [a, b, c, d]);
+        let acc = (
+            -50.0..50.0f64,
+            -50.0..50.0f64,
+            -50.0..50.0f64,
+            -500.0..500.0f64,
+        )
+            .prop_map(|(a, b, c, d)| [a, b, c, d]);
+        (pose, vel, acc)
+    }
+
+    fn max_abs(v: &[f64]) -> f64 {
+        v.iter().fold(0.0, |m, x| m.max(x.abs()))
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+
+        /// Forward dynamics inverts inverse dynamics: x_ddot -> tau -> x_ddot again, to 1e-9
+        /// of the acceleration's size.
+        #[test]
+        fn forward_dynamics_inverts_inverse_dynamics((x, xd, xdd) in state()) {
+            let robot = reference();
+            let tau = robot.inverse_dynamics(&x, &xd, &xdd).unwrap();
+            let back = robot.forward_dynamics(&x, &xd, &tau).unwrap();
+            let scale = max_abs(&xdd).max(1.0);
+            for i in 0..4 {
+                proptest::prop_assert!(
+                    (back[i] - xdd[i]).abs() <= 1e-9 * scale,
+                    "x_ddot {xdd:?} -> tau {tau:?} -> {back:?}"
+                );
+            }
+        }
+
+        /// The mass matrix is symmetric positive definite, its diagonal at least the motors'
+        /// own inertia, and it gives the kinetic energy: T = psi_dot' M psi_dot / 2.
+        #[test]
+        fn mass_matrix_is_the_kinetic_energys((x, xd, _xdd) in state()) {
+            let robot = reference();
+            let eq = robot.motor_equations(&x, &xd).unwrap();
+            let m = eq.mass;
+            proptest::prop_assert!((m - m.transpose()).amax() <= 1e-15 * m.amax());
+            proptest::prop_assert!(m.cholesky().is_some());
+            for j in 0..4 {
+                proptest::prop_assert!(m[(j, j)] >= robot.inertia.motor_inertia);
+            }
+            let w = Vector4::from(eq.psi_dot);
+            let t = 0.5 * (w.transpose() * m * w)[0];
+            let e = robot.energy(&x, &xd).unwrap().kinetic;
+            proptest::prop_assert!((t - e).abs() <= 1e-10 * e.max(1e-12), "{t} vs {e}");
+        }
+
+        /// Held motors (brakes) do not accelerate, and the free motors' equations hold.
+        #[test]
+        fn held_motors_stay_and_the_free_ones_obey_their_equations(
+            (x, xd, _xdd) in state(),
+            held in proptest::array::uniform4(proptest::bool::ANY),
+            tau in proptest::array::uniform4(-5.0..5.0f64),
+        ) {
+            let robot = reference();
+            let eq = robot.motor_equations(&x, &xd).unwrap();
+            let psi_ddot = eq.motor_accelerations(&tau, held).unwrap();
+            let residual = eq.mass * Vector4::from(psi_ddot) + eq.bias - Vector4::from(tau);
+            for j in 0..4 {
+                if held[j] {
+                    proptest::prop_assert_eq!(psi_ddot[j], 0.0);
+                } else {
+                    proptest::prop_assert!(residual[j].abs() <= 1e-9 * (1.0 + max_abs(&tau)));
+                }
+            }
         }
     }
 }

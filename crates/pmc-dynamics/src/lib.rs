@@ -1,18 +1,21 @@
-//! The Peppermill Carrier model: parameters, kinematics and inverse dynamics.
+//! The Peppermill Carrier's rigid-body model: kinematics, exact inverse dynamics and forward
+//! dynamics (docs/model.md).
 //!
 //! Pure code: values in, values out. Parameters ([`Robot`]) come from `rt-config/pmc.toml`
 //! through pmc-config's `PmcConfig`; the formulas are the paper's eq. (1) and the body list of
 //! `docs/model.md`. Derivatives are exact, by forward-mode automatic differentiation (num-dual).
+//! The planner (pmc-model) computes its torques here, and drive-sim's physical twin (pmc-sim)
+//! moves the same robot by the forward dynamics, so neither links the other.
 
 #![forbid(unsafe_code)]
 
 mod dynamics;
 mod kinematics;
 
-pub use dynamics::{BodyEnergy, Dynamics, PathDynamicsPoint};
+pub use dynamics::{BodyEnergy, Dynamics, MotorEquations, PathDynamicsPoint};
 pub use kinematics::{ForwardKinematicsOptions, JointState, Kinematics};
-pub(crate) use pmc_config::{Pose, Robot};
-pub(crate) use pmc_proto::MotorVector;
+pub use pmc_config::{Pose, Robot};
+pub use pmc_proto::MotorVector;
 
 /// Error of a model evaluation at a pose; it names the pose and the value at fault.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]

@@ -340,7 +340,7 @@ pub(crate) fn gradient(v: &DualSVec64<4>) -> [f64; 4] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::test_robot::reference;
+    use crate::test_robot::reference;
     use proptest::prelude::*;
 
     /// docs/model.md spot values (model spec, "Numbers to check against").
