@@ -16,6 +16,7 @@ mod drive;
 mod fault;
 mod servo;
 mod sim;
+mod twin;
 
 pub use bus::{
     DriveSimCounts, DriveSimExit, DriveSimRunError, TICK, WRITE_RETRIES, WRITE_RETRY_PAUSE,
@@ -34,6 +35,10 @@ pub use fault::{
 };
 pub use servo::{SERVO_MAX_WN_T, ServoGains, ServoModel, ServoModelError, ServoPlant};
 pub use sim::{DriveSim, DriveSimConfig, DriveSimConfigError, SIM_FRAMES_MAX, SimFrames};
+pub use twin::{
+    COULOMB_SMOOTHING_RAD_S, Friction, MotorInput, MotorState, TWIN_SUBSTEPS_DEFAULT, TwinConfig,
+    TwinError, TwinPlant,
+};
 
 #[cfg(test)]
 mod tests;
