@@ -177,6 +177,12 @@ fn drain_events(sim: &mut DriveSim, log: &mut dyn Write) {
     while let Some((node, event)) = sim.pop_event() {
         let _ = writeln!(log, "drive-sim: node {node}: {event}");
     }
+    if let Some(e) = sim.take_twin_stop() {
+        let _ = writeln!(
+            log,
+            "drive-sim: twin: the robot stopped where it was (as against a mechanical stop): {e}"
+        );
+    }
 }
 
 /// The log line for the end of a run.

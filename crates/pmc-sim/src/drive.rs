@@ -15,6 +15,7 @@ use core::time::Duration;
 use super::dictionary::{self, Access, CONSUMER_HEARTBEAT_ENTRIES, Direction, Object, PdoConfig};
 use super::fault::{SimFaultTrigger, SimFaults};
 use super::servo::{ServoGains, ServoModel, ServoPlant};
+use super::twin::{MotorInput, MotorState, TwinPlant};
 use pmc_config::CellDrive;
 use pmc_proto::can::od::MODE_CYCLIC_SYNCHRONOUS_POSITION;
 use pmc_proto::can::{
@@ -495,6 +496,20 @@ enum HeartbeatMonitor {
     TimedOut,
 }
 
+/// Where a drive's motor turns: on its own rigid inertia (the ideal plant, [`ServoPlant`]),
+/// or as one motor of the physical twin, which the four drives move together.
+pub(crate) enum Shaft<'a> {
+    /// The drive's own [`ServoPlant`].
+    Own,
+    /// Motor `motor` (motor order) of the twin.
+    Twin {
+        /// The twin.
+        plant: &'a mut TwinPlant,
+        /// This drive's motor.
+        motor: usize,
+    },
+}
+
 /// One simulated CiA 402 drive (see the module documentation).
 #[derive(Debug, Clone)]
 pub struct SimDrive {
@@ -513,6 +528,14 @@ pub struct SimDrive {
     torque_offset_permille: i16,
     gains: ServoGains,
     plant: ServoPlant,
+    /// Samples taken on the twin (its period count; unused on the ideal plant).
+    twin_samples: u64,
+    /// The twin motor's state at the last sample.
+    twin_state: MotorState,
+    /// The quick stop's ramp on the twin: reference angle (rad) and speed (rad/s).
+    twin_ramp: Option<(f64, f64)>,
+    /// CSP samples whose wanted torque `tau_ff + u` exceeded the limit (and was clamped).
+    saturated_samples: u64,
     position_counts: i32,
     previous_target_counts: i32,
     /// The target's step at the last sample (counts per period): the missed-SYNC extrapolation.
@@ -580,6 +603,10 @@ impl SimDrive {
             torque_offset_permille: 0,
             gains,
             plant: ServoPlant::at_rest(cfg.position_counts),
+            twin_samples: 0,
+            twin_state: MotorState::default(),
+            twin_ramp: None,
+            saturated_samples: 0,
             position_counts: cfg.position_counts,
             previous_target_counts: cfg.position_counts,
             target_step_counts: 0,
@@ -730,9 +757,19 @@ impl SimDrive {
     /// what the drive sends. Frames for other nodes and of services a drive does not consume
     /// are ignored; so is everything once the drive is silent.
     pub fn on_frame(&mut self, frame: &CanFrame, now: Duration) -> DriveFrames {
+        self.on_frame_in(frame, now, &mut Shaft::Own)
+    }
+
+    /// [`on_frame`](Self::on_frame) with the motor on `shaft`.
+    pub(crate) fn on_frame_in(
+        &mut self,
+        frame: &CanFrame,
+        now: Duration,
+        shaft: &mut Shaft<'_>,
+    ) -> DriveFrames {
         let mut out = DriveFrames::new();
         self.power_on(now, &mut out);
-        self.timers(now, &mut out);
+        self.timers(now, &mut out, shaft);
         if self.silent {
             return out;
         }
@@ -748,7 +785,7 @@ impl SimDrive {
             Ok(CanMessage::Nmt(nmt)) if nmt.node.is_none_or(|n| n == self.cfg.node) => {
                 self.on_nmt(nmt.command, now, &mut out);
             }
-            Ok(CanMessage::Sync) => self.on_sync(now, &mut out),
+            Ok(CanMessage::Sync) => self.on_sync(now, &mut out, shaft),
             // No SDO in NMT Stopped.
             Ok(CanMessage::SdoRequest(node, request))
                 if node == self.cfg.node && self.nmt != NmtState::Stopped =>
@@ -787,9 +824,14 @@ impl SimDrive {
     /// seconds, the end of a fault reaction. Call it often (the bus loop does, every
     /// millisecond or so); it is idempotent for the same `now`.
     pub fn on_tick(&mut self, now: Duration) -> DriveFrames {
+        self.on_tick_in(now, &mut Shaft::Own)
+    }
+
+    /// [`on_tick`](Self::on_tick) with the motor on `shaft`.
+    pub(crate) fn on_tick_in(&mut self, now: Duration, shaft: &mut Shaft<'_>) -> DriveFrames {
         let mut out = DriveFrames::new();
         self.power_on(now, &mut out);
-        self.timers(now, &mut out);
+        self.timers(now, &mut out, shaft);
         out
     }
 
@@ -828,7 +870,7 @@ impl SimDrive {
         };
     }
 
-    fn timers(&mut self, now: Duration, out: &mut DriveFrames) {
+    fn timers(&mut self, now: Duration, out: &mut DriveFrames, shaft: &mut Shaft<'_>) {
         if self.silent {
             return;
         }
@@ -858,7 +900,7 @@ impl SimDrive {
             self.fault(EMCY_RPDO_TIMEOUT, now, out);
         }
         self.check_heartbeats(now, out);
-        self.quick_stop_by_own_clock(now, out);
+        self.quick_stop_by_own_clock(now, out, shaft);
         if self.state == Cia402State::FaultReactionActive
             && self
                 .fault_reaction_since
@@ -1011,7 +1053,12 @@ impl SimDrive {
     /// A quick stop that gets no SYNC goes on by the drive's own clock: once no SYNC has come
     /// for [`QUICK_STOP_OWN_CLOCK_AFTER`], one model step per period from the last sample up to
     /// `now` (at most 10000 per call), until the motor is at rest.
-    fn quick_stop_by_own_clock(&mut self, now: Duration, out: &mut DriveFrames) {
+    fn quick_stop_by_own_clock(
+        &mut self,
+        now: Duration,
+        out: &mut DriveFrames,
+        shaft: &mut Shaft<'_>,
+    ) {
         if self.state != Cia402State::QuickStopActive {
             return;
         }
@@ -1030,7 +1077,7 @@ impl SimDrive {
         while t + period <= now && !self.quick_stop_done && steps < 10_000 {
             t += period;
             steps += 1;
-            self.servo_sample(t, out);
+            self.servo_sample(t, out, shaft);
         }
         self.quick_stop_clock = Some(t);
         self.finish_quick_stop();
@@ -1211,7 +1258,7 @@ impl SimDrive {
 
     /// One SYNC: fire due faults, finish the fault reaction or quick stop, apply the RPDO
     /// received before it, run the servo model for this sample, send TPDO1.
-    fn on_sync(&mut self, now: Duration, out: &mut DriveFrames) {
+    fn on_sync(&mut self, now: Duration, out: &mut DriveFrames, shaft: &mut Shaft<'_>) {
         self.syncs = self.syncs.saturating_add(1);
         self.first_sync.get_or_insert(now);
         self.last_sync = Some(now);
@@ -1230,13 +1277,13 @@ impl SimDrive {
         if let Some(target) = self.pending.and_then(|d| d.target_counts) {
             let missed = self.missed_syncs(target);
             if missed > 0 {
-                self.bridge_missed_syncs(missed, now, out);
+                self.bridge_missed_syncs(missed, now, out, shaft);
             }
         }
         if let Some(data) = self.pending.take() {
             self.apply_rpdo(data, out);
         }
-        self.servo_sample(now, out);
+        self.servo_sample(now, out, shaft);
         if self.nmt == NmtState::Operational && self.tpdo.is_valid() && self.tpdo.is_synchronous() {
             self.tpdo_sync_count = self.tpdo_sync_count.saturating_add(1);
             if self.tpdo_sync_count >= self.tpdo.transmission_type {
@@ -1293,7 +1340,13 @@ impl SimDrive {
     /// goes out for them: there was no SYNC to answer. A gap longer than
     /// [`MAX_EXTRAPOLATED_SYNCS`] is not bridged: the motor holds and the next sample starts
     /// without a derivative kick.
-    fn bridge_missed_syncs(&mut self, missed: u64, now: Duration, out: &mut DriveFrames) {
+    fn bridge_missed_syncs(
+        &mut self,
+        missed: u64,
+        now: Duration,
+        out: &mut DriveFrames,
+        shaft: &mut Shaft<'_>,
+    ) {
         self.syncs_missed = self.syncs_missed.saturating_add(missed);
         self.event(SimEvent::SyncsMissed { periods: missed });
         for _ in 0..missed {
@@ -1302,13 +1355,19 @@ impl SimDrive {
                 let next = i64::from(self.target_counts) + step;
                 self.target_counts = next.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
             }
-            self.servo_sample(now, out);
+            self.servo_sample(now, out, shaft);
         }
     }
 
     /// SYNC periods bridged so far because the master skipped them.
     pub fn syncs_missed(&self) -> u64 {
         self.syncs_missed
+    }
+
+    /// CSP samples whose wanted torque (feed-forward plus tracking term) exceeded the
+    /// drive's limit, the lower of 0x6072 and the peak torque, and was clamped to it.
+    pub fn saturated_samples(&self) -> u64 {
+        self.saturated_samples
     }
 
     fn encode_tpdo(&self) -> Option<CanFrame> {
@@ -1332,8 +1391,80 @@ impl SimDrive {
     }
 
     /// The servo model at one SYNC (docs/drive-sim.md): sample the position, compute the
-    /// torque, check the following error, integrate the plant over the coming period.
-    fn servo_sample(&mut self, now: Duration, out: &mut DriveFrames) {
+    /// torque, check the following error, integrate the plant over the coming period (the
+    /// ideal plant here; the twin integrates all four motors when one of them samples next).
+    fn servo_sample(&mut self, now: Duration, out: &mut DriveFrames, shaft: &mut Shaft<'_>) {
+        let p = match shaft {
+            Shaft::Own => self.ideal_position(),
+            Shaft::Twin { plant, motor } => {
+                self.twin_samples += 1;
+                let s = plant.sample(*motor, self.twin_samples, self.gains.period_s);
+                self.twin_state = s;
+                // `as` saturates at the i32 range; the twin's angles are finite.
+                (s.psi * self.gains.counts_per_rad).round() as i32
+            }
+        };
+        let enabled = self.state == Cia402State::OperationEnabled;
+        let load_nm = self.cfg.units.permille_to_nm(self.torque_offset_permille);
+        let tau_max = self.tau_max_nm();
+        let mut torque_nm = 0.0;
+        let mut input = MotorInput::Held;
+        match self.state {
+            Cia402State::OperationEnabled if self.csp() => {
+                if let Some(t) = self.csp_sample(p, load_nm, tau_max, now, out) {
+                    torque_nm = t;
+                    input = MotorInput::Torque(t);
+                    if matches!(shaft, Shaft::Own) {
+                        if self.cfg.servo.inertia_in_feed_forward {
+                            self.deferred_net_nm = Some(torque_nm - load_nm);
+                        } else {
+                            self.plant.step(torque_nm - load_nm, &self.gains);
+                        }
+                    }
+                }
+            }
+            Cia402State::OperationEnabled => {
+                if !self.mode_warned {
+                    self.mode_warned = true;
+                    self.event(SimEvent::ModeNotSimulated {
+                        mode: self.params.mode,
+                    });
+                }
+                self.plant.hold();
+            }
+            Cia402State::QuickStopActive => match shaft {
+                Shaft::Own => {
+                    let net = self.plant.quick_stop_net_torque_nm(
+                        self.cfg.servo.quick_stop_decel_rad_s2,
+                        &self.gains,
+                    );
+                    torque_nm = (load_nm + net).clamp(-tau_max, tau_max);
+                    self.plant.step(torque_nm - load_nm, &self.gains);
+                    self.plant.settle(&self.gains);
+                    self.quick_stop_done = self.plant.at_rest_now();
+                }
+                Shaft::Twin { .. } => {
+                    torque_nm = self.twin_quick_stop_torque(tau_max);
+                    input = MotorInput::Torque(torque_nm);
+                }
+            },
+            _ => self.plant.hold(),
+        }
+        if let Shaft::Twin { plant, motor } = shaft {
+            plant.set_input(*motor, input);
+        }
+        self.position_counts = p;
+        self.torque_permille = self.to_permille(torque_nm);
+        self.previous_target_step_counts = self.target_step_counts;
+        self.target_step_counts =
+            i64::from(self.target_counts) - i64::from(self.previous_target_counts);
+        self.previous_target_counts = self.target_counts;
+        self.previous_position_counts = p;
+        self.was_enabled = enabled && self.state == Cia402State::OperationEnabled;
+    }
+
+    /// The ideal plant at a sample: integrate the period since the last one, read the encoder.
+    fn ideal_position(&mut self) -> i32 {
         if let Some(net_nm) = self.deferred_net_nm.take() {
             // The period since the last sample: its load is the feed-forward less the motor's
             // own inertial torque at the target's acceleration over it, which this target
@@ -1350,83 +1481,82 @@ impl SimDrive {
             };
             self.plant.step(net_nm + inertial_nm, &self.gains);
         }
-        let p = self.plant.position_actual_counts();
-        let enabled = self.state == Cia402State::OperationEnabled;
-        let load_nm = self.cfg.units.permille_to_nm(self.torque_offset_permille);
-        let tau_max = self.tau_max_nm();
-        let mut torque_nm = 0.0;
-        match self.state {
-            Cia402State::OperationEnabled if self.csp() => {
-                if !self.was_enabled {
-                    // First sample enabled: no derivative kick from the targets sent before.
-                    self.previous_target_counts = self.target_counts;
-                    self.previous_position_counts = p;
-                    self.following_error_samples = 0;
-                }
-                // CiA 402-2 0x6065, 0x6066: a position error beyond the window (0xFFFF_FFFF:
-                // no check) for longer than the time out is a following error. Its duration is
-                // the model's (samples x period), so the same frames give the same fault.
-                let error = i64::from(self.target_counts) - i64::from(p);
-                let window = self.params.following_error_window;
-                let beyond = window != u32::MAX && error.unsigned_abs() > u64::from(window);
-                self.following_error_samples = if beyond {
-                    self.following_error_samples.saturating_add(1)
-                } else {
-                    0
-                };
-                let beyond_us = self
-                    .following_error_samples
-                    .saturating_mul(self.period_us());
-                let timeout_us = u64::from(self.params.following_error_timeout_ms) * 1000;
-                if beyond && beyond_us > timeout_us {
-                    self.following_error = true;
-                    self.event(SimEvent::FollowingError {
-                        error_counts: error,
-                    });
-                    self.fault(EMCY_FOLLOWING_ERROR, now, out);
-                } else {
-                    let u = self.gains.tracking_torque_nm(
-                        self.target_counts,
-                        self.previous_target_counts,
-                        p,
-                        self.previous_position_counts,
-                    );
-                    torque_nm = (load_nm + u).clamp(-tau_max, tau_max);
-                    if self.cfg.servo.inertia_in_feed_forward {
-                        self.deferred_net_nm = Some(torque_nm - load_nm);
-                    } else {
-                        self.plant.step(torque_nm - load_nm, &self.gains);
-                    }
-                }
-            }
-            Cia402State::OperationEnabled => {
-                if !self.mode_warned {
-                    self.mode_warned = true;
-                    self.event(SimEvent::ModeNotSimulated {
-                        mode: self.params.mode,
-                    });
-                }
-                self.plant.hold();
-            }
-            Cia402State::QuickStopActive => {
-                let net = self
-                    .plant
-                    .quick_stop_net_torque_nm(self.cfg.servo.quick_stop_decel_rad_s2, &self.gains);
-                torque_nm = (load_nm + net).clamp(-tau_max, tau_max);
-                self.plant.step(torque_nm - load_nm, &self.gains);
-                self.plant.settle(&self.gains);
-                self.quick_stop_done = self.plant.at_rest_now();
-            }
-            _ => self.plant.hold(),
+        self.plant.position_actual_counts()
+    }
+
+    /// One CSP sample at position `p`: the following error check (CiA 402-2 0x6065, 0x6066),
+    /// then the torque, `clamp(tau_ff + u)`. `None` if the following error faulted the drive.
+    fn csp_sample(
+        &mut self,
+        p: i32,
+        load_nm: f64,
+        tau_max: f64,
+        now: Duration,
+        out: &mut DriveFrames,
+    ) -> Option<f64> {
+        if !self.was_enabled {
+            // First sample enabled: no derivative kick from the targets sent before.
+            self.previous_target_counts = self.target_counts;
+            self.previous_position_counts = p;
+            self.following_error_samples = 0;
         }
-        self.position_counts = p;
-        self.torque_permille = self.to_permille(torque_nm);
-        self.previous_target_step_counts = self.target_step_counts;
-        self.target_step_counts =
-            i64::from(self.target_counts) - i64::from(self.previous_target_counts);
-        self.previous_target_counts = self.target_counts;
-        self.previous_position_counts = p;
-        self.was_enabled = enabled && self.state == Cia402State::OperationEnabled;
+        // A position error beyond the window (0xFFFF_FFFF: no check) for longer than the time
+        // out is a following error. Its duration is the model's (samples x period), so the
+        // same frames give the same fault.
+        let error = i64::from(self.target_counts) - i64::from(p);
+        let window = self.params.following_error_window;
+        let beyond = window != u32::MAX && error.unsigned_abs() > u64::from(window);
+        self.following_error_samples = if beyond {
+            self.following_error_samples.saturating_add(1)
+        } else {
+            0
+        };
+        let beyond_us = self
+            .following_error_samples
+            .saturating_mul(self.period_us());
+        let timeout_us = u64::from(self.params.following_error_timeout_ms) * 1000;
+        if beyond && beyond_us > timeout_us {
+            self.following_error = true;
+            self.event(SimEvent::FollowingError {
+                error_counts: error,
+            });
+            self.fault(EMCY_FOLLOWING_ERROR, now, out);
+            return None;
+        }
+        let u = self.gains.tracking_torque_nm(
+            self.target_counts,
+            self.previous_target_counts,
+            p,
+            self.previous_position_counts,
+        );
+        let wanted = load_nm + u;
+        if wanted.abs() > tau_max {
+            self.saturated_samples = self.saturated_samples.saturating_add(1);
+        }
+        Some(wanted.clamp(-tau_max, tau_max))
+    }
+
+    /// A quick stop sample on the twin: the drive's position loop follows a ramp of the
+    /// motor's speed down to 0 at 0x6085 (the servo model's quick stop deceleration), starting
+    /// from where the motor was when the quick stop began. Without the master, the drive has
+    /// no feed-forward: gravity sags the motor by `tau_g / Kp` meanwhile. At rest (ramp at 0,
+    /// the motor slower than a count a period) the quick stop is done and the brake closes.
+    fn twin_quick_stop_torque(&mut self, tau_max: f64) -> f64 {
+        let g = self.gains;
+        let (psi, w) = (self.twin_state.psi, self.twin_state.psi_dot);
+        let (r, v) = self.twin_ramp.unwrap_or((psi, w));
+        let kp = g.kp_nm_per_count * g.counts_per_rad;
+        let kd = g.kd_nm_s_per_count * g.counts_per_rad;
+        let torque = (kp * (r - psi) + kd * (v - w)).clamp(-tau_max, tau_max);
+        let dv = self.cfg.servo.quick_stop_decel_rad_s2 * g.period_s;
+        let v_next = if v.abs() <= dv {
+            0.0
+        } else {
+            v - dv * v.signum()
+        };
+        self.twin_ramp = Some((r + 0.5 * (v + v_next) * g.period_s, v_next));
+        self.quick_stop_done = v == 0.0 && w.abs() * g.period_s * g.counts_per_rad < 1.0;
+        torque
     }
 
     fn csp(&self) -> bool {
@@ -1544,6 +1674,7 @@ impl SimDrive {
         if to == Cia402State::QuickStopActive {
             self.quick_stop_done = false;
             self.quick_stop_clock = None;
+            self.twin_ramp = None;
         }
         if to != Cia402State::OperationEnabled {
             self.following_error_samples = 0;

@@ -42,3 +42,5 @@ pub use twin::{
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod twin_tests;

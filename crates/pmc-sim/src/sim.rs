@@ -7,9 +7,11 @@
 
 use core::time::Duration;
 
-use super::drive::{DRIVE_FRAMES_MAX, SimDrive, SimDriveConfig, SimEvent};
+use super::drive::{DRIVE_FRAMES_MAX, Shaft, SimDrive, SimDriveConfig, SimEvent};
 use super::fault::SimFaultSwitch;
+use super::twin::{TwinConfig, TwinError, TwinPlant};
 use pmc_config::{CELL_DRIVES, CellConfig};
+use pmc_dynamics::ModelError;
 use pmc_proto::can::{CanFrame, NodeId, decode_sync};
 
 /// Most frames one call of [`DriveSim::on_frame`] or [`DriveSim::on_tick`] returns.
@@ -94,6 +96,8 @@ impl DriveSimConfig {
 #[derive(Debug, Clone)]
 pub struct DriveSim {
     drives: [SimDrive; CELL_DRIVES],
+    /// The physical twin the drives move; `None`: each drive moves its own ideal plant.
+    twin: Option<TwinPlant>,
     exit_after_syncs: Option<u32>,
     syncs: u32,
 }
@@ -101,12 +105,37 @@ pub struct DriveSim {
 impl DriveSim {
     /// The drives, powered off: they boot at the first [`on_tick`](Self::on_tick) or
     /// [`on_frame`](Self::on_frame).
+    /// Each drive moves its own rigid inertia (`--plant ideal`).
     pub fn new(cfg: &DriveSimConfig) -> Self {
         Self {
             drives: cfg.drives.map(SimDrive::new),
+            twin: None,
             exit_after_syncs: cfg.exit_after_syncs,
             syncs: 0,
         }
+    }
+
+    /// The drives move one physical twin (`--plant twin`), at rest at the drives' power-on
+    /// positions, brakes closed. Fails if the twin's friction is too stiff for its step at
+    /// the cell's period or the power-on positions are no pose of its robot.
+    pub fn with_twin(cfg: &DriveSimConfig, twin: TwinConfig) -> Result<Self, TwinError> {
+        twin.validate(f64::from(cfg.drives[0].period_us) / 1e6)?;
+        let psi = cfg.drives.map(|d| d.units.counts_to_rad(d.position_counts));
+        Ok(Self {
+            twin: Some(TwinPlant::new(twin, psi)?),
+            ..Self::new(cfg)
+        })
+    }
+
+    /// The twin, if the drives move one.
+    pub fn twin(&self) -> Option<&TwinPlant> {
+        self.twin.as_ref()
+    }
+
+    /// The model error that stopped the twin's robot (it left its workspace or reached a
+    /// singular pose), once.
+    pub fn take_twin_stop(&mut self) -> Option<ModelError> {
+        self.twin.as_mut().and_then(TwinPlant::take_stop)
     }
 
     /// Hands one frame from the bus to every drive; returns their answers in motor order.
@@ -119,8 +148,12 @@ impl DriveSim {
         if decode_sync(frame).is_ok() {
             self.syncs = self.syncs.saturating_add(1);
         }
-        for d in &mut self.drives {
-            out.extend(d.on_frame(frame, now));
+        for (motor, d) in self.drives.iter_mut().enumerate() {
+            let mut shaft = match &mut self.twin {
+                Some(plant) => Shaft::Twin { plant, motor },
+                None => Shaft::Own,
+            };
+            out.extend(d.on_frame_in(frame, now, &mut shaft));
         }
         out
     }
@@ -131,8 +164,12 @@ impl DriveSim {
         if self.finished() {
             return out;
         }
-        for d in &mut self.drives {
-            out.extend(d.on_tick(now));
+        for (motor, d) in self.drives.iter_mut().enumerate() {
+            let mut shaft = match &mut self.twin {
+                Some(plant) => Shaft::Twin { plant, motor },
+                None => Shaft::Own,
+            };
+            out.extend(d.on_tick_in(now, &mut shaft));
         }
         out
     }

@@ -54,6 +54,12 @@ impl LookupTable {
     pub fn setpoint_at(&self, t_s: f64) -> Setpoint {
         pmc_proto::table::setpoint_at(&self.header, &self.records, t_s)
     }
+
+    /// What the executor sends at cycle time `t_s` with SYNC period `period_s`: the position of
+    /// `t_s`, the feed-forward of the period's middle ([`pmc_proto::table::command_at`]).
+    pub fn command_at(&self, t_s: f64, period_s: f64) -> Setpoint {
+        pmc_proto::table::command_at(&self.header, &self.records, t_s, period_s)
+    }
 }
 
 #[cfg(test)]

@@ -424,6 +424,26 @@ pub fn setpoint_at(header: &TableHeader, records: &[TableRecord], t_s: f64) -> S
     sp
 }
 
+/// What the executor sends at the tick at cycle time `t_s` of a cycle with period `period_s`:
+/// the position of [`setpoint_at`] `t_s`, and the feed-forward of `t_s + period_s / 2`.
+///
+/// A CSP drive takes the target and the torque offset at the SYNC and holds the offset until
+/// the next one (a zero-order hold). The torque the motion needs over that period is, to
+/// second order, its value at the period's middle; the value at its start lags by half a
+/// period, which a tracking loop must then make up (docs/rt.md, "Feed-forward timing";
+/// measured on drive-sim's physical twin). `psi_dot` is that of `t_s`. Like [`setpoint_at`]:
+/// always finite, O(1), no allocation, no panic.
+pub fn command_at(
+    header: &TableHeader,
+    records: &[TableRecord],
+    t_s: f64,
+    period_s: f64,
+) -> Setpoint {
+    let mut sp = setpoint_at(header, records, t_s);
+    sp.tau_ff = setpoint_at(header, records, t_s + 0.5 * period_s).tau_ff;
+    sp
+}
+
 /// The samples around cycle time `t_s` and the position `u` in [0, 1] between them; `None` for
 /// no records.
 fn interval<'a>(

@@ -13,6 +13,6 @@ pub use codec::{
 };
 pub use format::{
     CONSISTENCY_TOLERANCE, MIN_SAMPLES, MotorLabel, Setpoint, TABLE_MAX_SAMPLES, TABLE_MOTORS,
-    TABLE_VALUE_LIMIT, TableHeader, TableMethod, TableRecord, TableValidateError, motor_name,
-    setpoint_at, validate, within,
+    TABLE_VALUE_LIMIT, TableHeader, TableMethod, TableRecord, TableValidateError, command_at,
+    motor_name, setpoint_at, validate, within,
 };

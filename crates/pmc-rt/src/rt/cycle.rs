@@ -835,10 +835,11 @@ impl CycleState {
             return;
         };
         let k = tick.saturating_sub(active.start_tick);
+        // The feed-forward of the period's middle: the drive holds it over the period.
         let sp = active
             .offer
             .table()
-            .setpoint_at(k as f64 * self.cfg.period_s);
+            .command_at(k as f64 * self.cfg.period_s, self.cfg.period_s);
         let mut out = [(0i32, 0i16); CELL_DRIVES];
         let mut bad: Option<(usize, UnitConvertError)> = None;
         for (j, d) in self.drives.iter().enumerate() {
@@ -1264,7 +1265,14 @@ mod tests {
             let ids: Vec<u16> = out.iter().map(CanFrame::id).collect();
             assert_eq!(ids, [0x201, 0x202, 0x203, 0x204, 0x080], "tick {k}");
             assert!(out[4].is_empty());
-            let sp = table.setpoint_at(k as f64 * rig.cfg.period_s);
+            let t = k as f64 * rig.cfg.period_s;
+            let sp = table.command_at(t, rig.cfg.period_s);
+            // The position of the tick, the feed-forward of the middle of its period.
+            assert_eq!(sp.psi, table.setpoint_at(t).psi);
+            assert_eq!(
+                sp.tau_ff,
+                table.setpoint_at(t + rig.cfg.period_s / 2.0).tau_ff
+            );
             for j in 0..4 {
                 let r = rpdo(&out[j]);
                 let u = rig.cfg.units[j];
