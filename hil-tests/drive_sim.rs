@@ -117,6 +117,10 @@ fn drive_sim(args: &[&str], name: &str) -> Process {
         // must not look like a lost master (the SYNC timeout has its unit test, and the
         // executor's hil-tests run with it on).
         .args(["--sync-timeout-ms", "0"])
+        // These tests check each drive's servo model frame by frame from arbitrary motor
+        // angles (no pose of the robot): the ideal plant, one inertia per drive. The twin,
+        // drive-sim's default, is under the executor, replay and fault tests.
+        .args(["--plant", "ideal"])
         .args(args);
     Process::spawn(&mut cmd, scratch(&format!("{name}.stderr")))
 }

@@ -352,3 +352,138 @@ fn record_captures_every_frame_on_the_bus_as_candump_sees_it() {
         "{stdout}"
     );
 }
+
+/// `pmc plan --freq 1 --method none` on `robot` into `out`.
+fn plan_unscheduled(robot: &std::path::Path, out: &std::path::Path) {
+    let plan = Command::new(pmc())
+        .args(["plan", "--freq", "1", "--method", "none", "--robot"])
+        .arg(robot)
+        .arg("--out")
+        .arg(out)
+        .current_dir(manifest())
+        .output()
+        .expect("pmc plan runs");
+    assert!(
+        plan.status.success(),
+        "pmc plan: {}",
+        String::from_utf8_lossy(&plan.stderr)
+    );
+}
+
+/// The peak of |tau_ff| per motor over what the executor sends of a table file at the ticks
+/// of one cycle (the feed-forward of each period's middle).
+fn peaks_at_ticks(path: &std::path::Path, period_s: f64) -> [f64; 4] {
+    let table = read_file(path).unwrap();
+    let ticks = (table.header().cycle_time_s / period_s).round() as usize;
+    let mut p = [0.0f64; 4];
+    for k in 0..ticks {
+        let sp = table.command_at(k as f64 * period_s, period_s);
+        for j in 0..4 {
+            p[j] = p[j].max(sp.tau_ff[j].abs());
+        }
+    }
+    p
+}
+
+/// Cycles of the payload replay: the peak comes once a cycle, and a stalled guest unsettles a
+/// few of them.
+const PAYLOAD_CYCLES: u64 = 5;
+
+/// The unscheduled 1 Hz table (its timing does not depend on the model) replayed on the twin
+/// carrying a 0.5 kg payload the planner did not know: each motor's peak drive-reported torque
+/// agrees with `pmc plan --method none` on that robot file within 2 % of the peak, and the
+/// four sit nearer it than the table that was sent (issue 12).
+///
+/// Both plans are read at the executor's ticks, as the drives report: at the hil-tests' 10 ms
+/// the peak is sharp enough that the ticks miss 3 % of it (0.889 N m in the table, 0.863 N m
+/// at the ticks), more than the 2 % asked. The unit test `an_unknown_payload_shows_in_the_torques`
+/// (crates/pmc-sim) checks the full peak at the cell's 2 ms, where the drives come within
+/// 0.3 % of it; at 2 ms the single-CPU guest skips ticks and loses frames too often for a
+/// steady hil-test (seen: 1 run in 3 stopped on a following error after frames were lost).
+#[test]
+#[ignore = "needs a CAN bus"]
+fn replay_on_the_twin_shows_an_unknown_payload() {
+    let bus = require_bus();
+    let dir = TempDir::new("payload");
+    let cell_path = cell_toml(&dir.0, &[]);
+    let robot = manifest().join("rt-config/pmc.toml");
+    let heavy = dir.0.join("heavy.toml");
+    let text = std::fs::read_to_string(&robot).unwrap();
+    assert!(
+        text.contains("\nmass-kg = 0.0\n"),
+        "rt-config/pmc.toml's payload changed"
+    );
+    std::fs::write(
+        &heavy,
+        text.replace("\nmass-kg = 0.0\n", "\nmass-kg = 0.5\n"),
+    )
+    .unwrap();
+    let (sent_path, heavy_path) = (dir.0.join("T.pmct"), dir.0.join("heavy.pmct"));
+    plan_unscheduled(&robot, &sent_path);
+    plan_unscheduled(&heavy, &heavy_path);
+
+    let out = Command::new(pmc())
+        .arg("replay")
+        .arg(&sent_path)
+        .args(["--cycles", &PAYLOAD_CYCLES.to_string(), "--iface", IFACE])
+        .arg("--cell")
+        .arg(&cell_path)
+        .arg("--twin-robot")
+        .arg(&heavy)
+        .arg("--json")
+        .current_dir(manifest())
+        .output()
+        .expect("pmc replay runs");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    eprintln!(
+        "--- pmc replay ({}) on {bus}\n{stdout}{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "pmc replay failed: {}", out.status);
+    let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    assert_eq!(s["plant"], "twin");
+    assert_eq!(
+        s["twin_robot"].as_str().map(std::path::PathBuf::from),
+        Some(std::fs::canonicalize(&heavy).unwrap())
+    );
+    assert_eq!(
+        num(&s, "streamed_ticks") as u64,
+        PAYLOAD_CYCLES * num(&s, "ticks_per_cycle") as u64
+    );
+    let period_s = f64::from(PERIOD_US) / 1e6;
+    let (sent, want) = (
+        peaks_at_ticks(&sent_path, period_s),
+        peaks_at_ticks(&heavy_path, period_s),
+    );
+    let scale = want.iter().fold(0.0f64, |m, v| m.max(*v));
+    let (mut off_want, mut off_sent) = (0.0, 0.0);
+    let motors = s["motors"].as_array().expect("motors");
+    for (j, m) in motors.iter().enumerate() {
+        // Settled ticks only: after skipped ticks (the guest stalls) the drives recover the
+        // extrapolated targets, a torque that is no part of the motion.
+        let got = num(m, "max_settled_torque_actual_nm");
+        assert!(got <= num(m, "max_torque_actual_nm"), "{m}");
+        eprintln!(
+            "{}: drives {got:.4} N m, planned with the payload {:.4} N m, sent {:.4} N m",
+            m["name"], want[j], sent[j]
+        );
+        assert_eq!(num(m, "saturated_ticks"), 0.0, "{m}");
+        assert!(
+            (got - want[j]).abs() <= 0.02 * scale,
+            "{}: drives {got} N m vs {} N m planned with the payload (2 % of {scale} N m)",
+            m["name"],
+            want[j]
+        );
+        off_want += (got - want[j]).abs();
+        off_sent += (got - sent[j]).abs();
+    }
+    // The payload moves the motors' peaks by 1 to 6 %; the drives' loop at 10 ms lags the load
+    // a little (0.5 % of the peak on psi_1L, in the unit test's replay at 10 ms), so the four
+    // together are the test.
+    assert!(
+        off_want < off_sent,
+        "the drives' peaks are {off_want} N m from the payload's plan, {off_sent} N m from the \
+         table sent"
+    );
+}

@@ -8,10 +8,106 @@ use std::time::Duration;
 
 use anyhow::Context;
 
-use pmc_config::{CELL_DRIVES, CellConfig};
+use pmc_config::{CELL_DRIVES, CellConfig, PmcConfig};
 use pmc_rt::{CanBus, InterfaceName};
 use pmc_rt::{MonotonicClock, install_stop_signal_handlers, stop_signal_flag};
-use pmc_sim::{DriveSim, DriveSimConfig, ServoModel, SimFaultSwitch, exit_message, run_drive_sim};
+use pmc_sim::{
+    DriveSim, DriveSimConfig, Friction, ServoModel, SimFaultSwitch, TWIN_SUBSTEPS_DEFAULT,
+    TwinConfig, exit_message, run_drive_sim,
+};
+
+/// What the drives move (docs/drive-sim.md, "The physical twin").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlantKind {
+    /// One rigid-body PMC that all four drives move together (`--twin-robot`).
+    Twin,
+    /// Each drive its own rigid inertia, loaded by the feed-forward it receives.
+    Ideal,
+}
+
+impl PlantKind {
+    /// The name on the command line and in replay reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Twin => "twin",
+            Self::Ideal => "ideal",
+        }
+    }
+}
+
+/// The plant's switches, shared by `pmc drive-sim` and `pmc replay` (which passes them on).
+#[derive(Debug, Clone, clap::Args)]
+pub struct PlantArgs {
+    /// What the drives move: `twin`, one rigid-body robot (the default), or `ideal`, each
+    /// drive a lone inertia handed exactly the feed-forward it receives.
+    #[arg(long, value_enum, default_value_t = PlantKind::Twin)]
+    pub plant: PlantKind,
+    /// The twin's robot file (masses, inertias, payload), which may differ from the planner's
+    /// (default: rt-config/pmc.toml; `pmc replay`: its --robot).
+    #[arg(long, value_name = "FILE")]
+    pub twin_robot: Option<PathBuf>,
+    /// The twin's Coulomb friction per motor (N m): one for all four, or four in motor order.
+    #[arg(long, value_name = "NM[,NM,NM,NM]", value_delimiter = ',')]
+    pub twin_coulomb_nm: Vec<f64>,
+    /// The twin's viscous friction per motor (N m s/rad): one for all four, or four.
+    #[arg(long, value_name = "NMS[,NMS,NMS,NMS]", value_delimiter = ',')]
+    pub twin_viscous_nm_s: Vec<f64>,
+    /// Runge-Kutta steps of the twin per SYNC period.
+    #[arg(long, value_name = "N", default_value_t = TWIN_SUBSTEPS_DEFAULT)]
+    pub twin_substeps: u32,
+    /// The drives' own peak torque (N m; one, or four in motor order), where the torque
+    /// saturates, instead of the cell file's `drives.peak-torque-nm` (a weaker drive than the
+    /// cell file says).
+    #[arg(long, value_name = "NM[,NM,NM,NM]", value_delimiter = ',')]
+    pub drive_peak_torque_nm: Vec<f64>,
+}
+
+impl PlantArgs {
+    /// These switches as `pmc drive-sim` arguments, the twin's robot file given as `robot`.
+    pub fn to_args(&self, robot: &std::path::Path) -> Vec<std::ffi::OsString> {
+        let mut a: Vec<std::ffi::OsString> = vec!["--plant".into(), self.plant.name().into()];
+        let list = |v: &[f64]| v.iter().map(f64::to_string).collect::<Vec<_>>().join(",");
+        if self.plant == PlantKind::Twin {
+            a.extend(["--twin-robot".into(), robot.as_os_str().to_owned()]);
+            a.extend([
+                "--twin-substeps".into(),
+                self.twin_substeps.to_string().into(),
+            ]);
+            if !self.twin_coulomb_nm.is_empty() {
+                a.extend([
+                    "--twin-coulomb-nm".into(),
+                    list(&self.twin_coulomb_nm).into(),
+                ]);
+            }
+            if !self.twin_viscous_nm_s.is_empty() {
+                a.extend([
+                    "--twin-viscous-nm-s".into(),
+                    list(&self.twin_viscous_nm_s).into(),
+                ]);
+            }
+        }
+        if !self.drive_peak_torque_nm.is_empty() {
+            a.extend([
+                "--drive-peak-torque-nm".into(),
+                list(&self.drive_peak_torque_nm).into(),
+            ]);
+        }
+        a
+    }
+}
+
+/// One value for all four motors, or four in motor order, from `option`.
+pub fn per_motor(option: &str, values: &[f64], default: f64) -> anyhow::Result<[f64; CELL_DRIVES]> {
+    match values {
+        [] => Ok([default; CELL_DRIVES]),
+        &[one] => Ok([one; CELL_DRIVES]),
+        &[a, b, c, d] => Ok([a, b, c, d]),
+        other => anyhow::bail!(
+            "{option} takes one value or four (motor order), not {}",
+            other.len()
+        ),
+    }
+}
 
 /// Arguments of this subcommand.
 #[derive(Debug, Clone, clap::Args)]
@@ -72,6 +168,9 @@ pub struct DriveSimArgs {
     /// Make NODE refuse Operation Enabled: it stays in Switched On.
     #[arg(long, value_name = "NODE", value_parser = SimFaultSwitch::parse_refuse_enable)]
     pub fault_refuse_enable: Vec<SimFaultSwitch>,
+    /// The plant the drives move.
+    #[command(flatten)]
+    pub plant: PlantArgs,
 }
 
 pub(super) fn run(args: &DriveSimArgs) -> anyhow::Result<()> {
@@ -83,9 +182,14 @@ pub(super) fn run(args: &DriveSimArgs) -> anyhow::Result<()> {
         None => cell.can.interface,
     };
     let cfg = build_config(args, &cell)?;
+    let twin = twin_config(&args.plant, &cfg)?;
+    let mut sim = match twin {
+        Some(t) => DriveSim::with_twin(&cfg, t).context("drive-sim --plant twin")?,
+        None => DriveSim::new(&cfg),
+    };
     install_stop_signal_handlers().context("drive-sim: cannot handle SIGINT/SIGTERM")?;
     let bus = CanBus::open(interface, cell.can.is_fd())?;
-    eprintln!("{}", start_message(&cfg, &cell, interface));
+    eprintln!("{}", start_message(&cfg, &cell, interface, &args.plant));
     for d in &cfg.drives {
         let [lo, hi] = cell.drives[motor_of(&cfg, d.node.get())].position_limit_rad;
         let psi = d.units.counts_to_rad(d.position_counts);
@@ -97,7 +201,6 @@ pub(super) fn run(args: &DriveSimArgs) -> anyhow::Result<()> {
             );
         }
     }
-    let mut sim = DriveSim::new(&cfg);
     let mut log = std::io::stderr();
     let (exit, counts) = run_drive_sim(
         &mut sim,
@@ -107,7 +210,55 @@ pub(super) fn run(args: &DriveSimArgs) -> anyhow::Result<()> {
         &mut log,
     )?;
     eprintln!("{}", exit_message(exit, &counts));
+    for d in sim.drives() {
+        if d.saturated_samples() > 0 {
+            eprintln!(
+                "drive-sim: node {}: the wanted torque exceeded the drive's limit at {} samples \
+                 (clamped)",
+                d.node(),
+                d.saturated_samples()
+            );
+        }
+    }
     Ok(())
+}
+
+/// The twin's configuration from the switches (`None` for `--plant ideal`).
+fn twin_config(p: &PlantArgs, cfg: &DriveSimConfig) -> anyhow::Result<Option<TwinConfig>> {
+    let twin_only = [
+        ("--twin-robot", p.twin_robot.is_some()),
+        ("--twin-coulomb-nm", !p.twin_coulomb_nm.is_empty()),
+        ("--twin-viscous-nm-s", !p.twin_viscous_nm_s.is_empty()),
+    ];
+    if p.plant == PlantKind::Ideal {
+        if let Some((name, _)) = twin_only.iter().find(|(_, given)| *given) {
+            anyhow::bail!("{name} needs --plant twin (the ideal plant has no robot)");
+        }
+        return Ok(None);
+    }
+    if !cfg.drives[0].servo.inertia_in_feed_forward {
+        anyhow::bail!(
+            "--servo-feed-forward-without-inertia needs --plant ideal: the twin's load is its \
+             robot's, whatever the feed-forward"
+        );
+    }
+    let path = p
+        .twin_robot
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("rt-config/pmc.toml"));
+    let robot = PmcConfig::load(&path)
+        .with_context(|| format!("--twin-robot {}", path.display()))?
+        .robot;
+    let coulomb = per_motor("--twin-coulomb-nm", &p.twin_coulomb_nm, 0.0)?;
+    let viscous = per_motor("--twin-viscous-nm-s", &p.twin_viscous_nm_s, 0.0)?;
+    Ok(Some(TwinConfig {
+        robot,
+        friction: std::array::from_fn(|j| Friction {
+            coulomb_nm: coulomb[j],
+            viscous_nm_s_per_rad: viscous[j],
+        }),
+        substeps: p.twin_substeps,
+    }))
 }
 
 /// The simulator's configuration from the cell and the switches.
@@ -124,8 +275,22 @@ fn build_config(args: &DriveSimArgs, cell: &CellConfig) -> anyhow::Result<DriveS
     servo.validate()?;
     let psi = start_angles(args)?;
     let sync_timeout = args.sync_timeout_ms.map(Duration::from_millis);
-    for (d, psi) in cfg.drives.iter_mut().zip(psi) {
+    let peak = per_motor(
+        "--drive-peak-torque-nm",
+        &args.plant.drive_peak_torque_nm,
+        0.0,
+    )?;
+    for (j, (d, psi)) in cfg.drives.iter_mut().zip(psi).enumerate() {
         d.servo = servo;
+        if !args.plant.drive_peak_torque_nm.is_empty() {
+            if !(peak[j].is_finite() && peak[j] > 0.0) {
+                anyhow::bail!(
+                    "--drive-peak-torque-nm {}: must be a finite torque > 0 N m",
+                    peak[j]
+                );
+            }
+            d.peak_torque_nm = peak[j];
+        }
         if let Some(t) = sync_timeout {
             d.sync_timeout = (!t.is_zero()).then_some(t);
         }
@@ -174,7 +339,12 @@ fn motor_of(cfg: &DriveSimConfig, node: u8) -> usize {
         .unwrap_or(0)
 }
 
-fn start_message(cfg: &DriveSimConfig, cell: &CellConfig, interface: InterfaceName) -> String {
+fn start_message(
+    cfg: &DriveSimConfig,
+    cell: &CellConfig,
+    interface: InterfaceName,
+    plant: &PlantArgs,
+) -> String {
     let s = &cfg.drives[0].servo;
     let nodes: Vec<String> = cfg
         .drives
@@ -200,6 +370,24 @@ fn start_message(cfg: &DriveSimConfig, cell: &CellConfig, interface: InterfaceNa
         s.natural_frequency_rad_s,
         s.damping_ratio,
     );
+    line += &match plant.plant {
+        PlantKind::Twin => format!(
+            "; plant: twin of {} ({} Runge-Kutta steps a period)",
+            plant
+                .twin_robot
+                .as_deref()
+                .unwrap_or(std::path::Path::new("rt-config/pmc.toml"))
+                .display(),
+            plant.twin_substeps
+        ),
+        PlantKind::Ideal => "; plant: ideal (a lone inertia per drive)".to_owned(),
+    };
+    let peaks: Vec<String> = cfg
+        .drives
+        .iter()
+        .map(|d| d.peak_torque_nm.to_string())
+        .collect();
+    line += &format!("; peak torque {} N m", peaks.join(", "));
     if let Some(n) = cfg.exit_after_syncs {
         line += &format!("; exit after {n} SYNCs");
     }

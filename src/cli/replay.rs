@@ -14,12 +14,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
 
-use pmc_config::CellConfig;
-use pmc_model::MOTOR_NAMES;
+use pmc_config::{CellConfig, PmcConfig};
+use pmc_model::{ForwardKinematicsOptions, Kinematics, MOTOR_NAMES, Pose, Robot};
 use pmc_rt::InterfaceName;
 use pmc_rt::{FLAG_TABLE_ACTIVE, install_stop_signal_handlers, stop_signal_flag};
 use pmc_rt::{TelemetrySample, TelemetrySubscriber};
 use pmc_table::{LookupTable, read_file};
+
+use super::drive_sim::{PlantArgs, PlantKind, per_motor};
+use super::plot::{Series, color, line_chart};
 
 /// Arguments of this subcommand.
 #[derive(Debug, Clone, clap::Args)]
@@ -42,6 +45,13 @@ pub struct ReplayArgs {
     /// Print the summary as one JSON object.
     #[arg(long)]
     pub json: bool,
+    /// Draw the last streamed cycle into this folder: replay-torque.svg (each motor's torque
+    /// actual beside the feed-forward sent) and replay-tracking-error.svg.
+    #[arg(long, value_name = "DIR")]
+    pub plot: Option<PathBuf>,
+    /// The plant drive-sim runs (its --twin-robot defaults to --robot here).
+    #[command(flatten)]
+    pub plant: PlantArgs,
 }
 
 /// Per-motor results of a replay.
@@ -64,6 +74,16 @@ struct MotorSummary {
     max_settled_tracking_torque_nm: f64,
     /// least_margin - predicted_margin_at_ticks.
     margin_vs_prediction_nm: f64,
+    /// The drive's torque limit (N m): --drive-peak-torque-nm, or the cell's peak torque.
+    drive_limit_nm: f64,
+    /// Streamed ticks whose drive-reported torque sat at the drive's limit (within one per
+    /// mille of the rated torque): the drive wanted more and clamped it.
+    saturated_ticks: u64,
+    /// max |tau_actual| over the streamed ticks (N m), from the drives' TPDOs.
+    max_torque_actual_nm: f64,
+    /// The same over the settled ticks only: the motion's torque without the recoveries
+    /// from skipped or late ticks.
+    max_settled_torque_actual_nm: f64,
 }
 
 /// The whole summary.
@@ -93,6 +113,14 @@ struct Summary {
     /// Streamed tick pairs judged after [`SETTLE_US`] on time (the settled tracking torque's).
     settled_ticks: u64,
     bad_frames: u64,
+    /// What drive-sim's drives moved: "twin" or "ideal".
+    plant: String,
+    /// The twin's robot file ("" for the ideal plant).
+    twin_robot: String,
+    /// max over the streamed ticks of |p(psi_set(k)) - p(psi_actual(k + 1))| (mm): the
+    /// moving plate's distance from where the table put it, by the forward kinematics of
+    /// --robot (NaN where the kinematics fails).
+    max_path_error_mm: f64,
     motors: Vec<MotorSummary>,
 }
 
@@ -134,6 +162,18 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     let table_path = std::fs::canonicalize(&args.table)?;
     let robot = std::fs::canonicalize(&args.robot)
         .with_context(|| format!("--robot {}", args.robot.display()))?;
+    let twin_robot = match &args.plant.twin_robot {
+        Some(p) => {
+            std::fs::canonicalize(p).with_context(|| format!("--twin-robot {}", p.display()))?
+        }
+        None => robot.clone(),
+    };
+    let model = PmcConfig::load(&robot)?.robot;
+    let limits = per_motor(
+        "--drive-peak-torque-nm",
+        &args.plant.drive_peak_torque_nm,
+        f64::NAN,
+    )?;
 
     let before = can_receivers(&args.iface);
     let sim = Command::new(&exe)
@@ -141,6 +181,7 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         .arg(&tmp_cell)
         .args(["--iface", &args.iface, "--start-at-table"])
         .arg(&table_path)
+        .args(args.plant.to_args(&twin_robot))
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::inherit())
@@ -183,7 +224,7 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         s
     });
 
-    let mut acc = Accumulator::new(&cell, &table);
+    let mut acc = Accumulator::new(&cell, &table, limits, model);
     let mut signalled = false;
     let status = loop {
         while let Some(s) = subscriber.try_recv() {
@@ -230,6 +271,13 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     summary.executor_cycles = executor_cycles;
     summary.executor_exit_ok = status.success();
     summary.telemetry_lost = subscriber_lost(&acc);
+    summary.plant = args.plant.plant.name().to_owned();
+    if args.plant.plant == PlantKind::Twin {
+        summary.twin_robot = twin_robot.display().to_string();
+    }
+    if let Some(dir) = &args.plot {
+        acc.plot(dir, &summary)?;
+    }
     parse_executor_summary(&stdout, &mut summary);
 
     if args.json {
@@ -304,15 +352,25 @@ fn print_summary(s: &Summary) {
     println!("  deadline misses  {}", s.deadline_misses);
     println!("  CAN errors       {}", s.can_errors);
     println!(
+        "  plant            {}{}; path error at most {:.3} mm",
+        s.plant,
+        if s.twin_robot.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", s.twin_robot)
+        },
+        s.max_path_error_mm
+    );
+    println!(
         "  telemetry        {} samples, {} lost by this subscriber, {} dropped by the executor",
         s.telemetry_samples, s.telemetry_lost, s.telemetry_dropped
     );
     println!(
-        "  motor   peak N m  predicted N m  at ticks N m  least margin N m  diff N m  tracking N m  settled N m  max error rad"
+        "  motor   peak N m  predicted N m  at ticks N m  least margin N m  diff N m  tracking N m  settled N m  max error rad  max tau N m  saturated"
     );
     for m in &s.motors {
         println!(
-            "  {:<6} {:>9.4} {:>14.4} {:>13.4} {:>17.4} {:>9.4} {:>13.4} {:>12.4} {:>14.5}",
+            "  {:<6} {:>9.4} {:>14.4} {:>13.4} {:>17.4} {:>9.4} {:>13.4} {:>12.4} {:>14.5} {:>13.4} {:>10}",
             m.name,
             m.peak_torque_nm,
             m.predicted_margin_nm,
@@ -321,7 +379,9 @@ fn print_summary(s: &Summary) {
             m.margin_vs_prediction_nm,
             m.max_tracking_torque_nm,
             m.max_settled_tracking_torque_nm,
-            m.max_tracking_error_rad
+            m.max_tracking_error_rad,
+            m.max_torque_actual_nm,
+            m.saturated_ticks
         );
     }
 }
@@ -349,10 +409,38 @@ struct Accumulator {
     on_time: u64,
     /// Tick pairs judged that were settled.
     settled: u64,
+    /// Per motor: a reported torque this close to the limit is a saturated tick (N m).
+    saturated_at_nm: [f64; 4],
+    /// --robot's model, for the path error.
+    robot: Robot,
+    /// The last pose found by the forward kinematics (the next one's guess).
+    guess: Pose,
+    max_path_error_mm: f64,
+    /// The judged tick pairs of the table cycle being streamed and of the last whole one.
+    trace: Vec<TracePoint>,
+    last_cycle: Vec<TracePoint>,
+}
+
+/// One judged tick pair, for the pictures.
+#[derive(Debug, Clone, Copy)]
+struct TracePoint {
+    table_cycle: u64,
+    t_cycle_s: f64,
+    tau_ff_nm: [f64; 4],
+    tau_actual_nm: [f64; 4],
+    error_rad: [f64; 4],
 }
 
 impl Accumulator {
-    fn new(cell: &CellConfig, table: &LookupTable) -> Self {
+    /// `limits`: the drives' torque limits (NaN: the cell's peak torque).
+    fn new(cell: &CellConfig, table: &LookupTable, limits: [f64; 4], robot: Robot) -> Self {
+        let limit = |j: usize| {
+            if limits[j].is_finite() {
+                limits[j]
+            } else {
+                cell.drives[j].peak_torque_nm
+            }
+        };
         let motors = (0..4)
             .map(|j| {
                 let peak = cell.drives[j].peak_torque_nm;
@@ -367,6 +455,7 @@ impl Accumulator {
                     predicted_margin_nm: peak - max_ff,
                     predicted_margin_at_ticks_nm: f64::INFINITY,
                     least_margin_nm: f64::INFINITY,
+                    drive_limit_nm: limit(j),
                     ..MotorSummary::default()
                 }
             })
@@ -383,7 +472,34 @@ impl Accumulator {
             settle_ticks: SETTLE_US.div_ceil(u64::from(cell.rt.period_us).max(1)),
             on_time: 0,
             settled: 0,
+            saturated_at_nm: std::array::from_fn(|j| {
+                limit(j) - cell.drives[j].units.rated_torque_nm() / 1000.0
+            }),
+            guess: ForwardKinematicsOptions::default().guess,
+            robot,
+            max_path_error_mm: 0.0,
+            trace: Vec::new(),
+            last_cycle: Vec::new(),
         }
+    }
+
+    /// The moving plate's distance (mm) between the poses of `set` and `actual`.
+    fn path_error_mm(&mut self, set: &[f64; 4], actual: &[f64; 4]) -> f64 {
+        let fk = |psi: &[f64; 4], guess: Pose| {
+            let opts = ForwardKinematicsOptions {
+                guess,
+                ..ForwardKinematicsOptions::default()
+            };
+            self.robot.forward_kinematics(psi, &opts).ok()
+        };
+        let Some(want) = fk(set, self.guess) else {
+            return f64::NAN;
+        };
+        let Some(got) = fk(actual, want) else {
+            return f64::NAN;
+        };
+        self.guess = want;
+        1e3 * ((0..3).map(|i| (want[i] - got[i]).powi(2)).sum::<f64>()).sqrt()
     }
 
     fn add(&mut self, s: &TelemetrySample) {
@@ -415,7 +531,34 @@ impl Accumulator {
             self.seen_margin = true;
             let settled = self.on_time >= self.settle_ticks;
             self.settled += u64::from(settled);
+            let path = self.path_error_mm(&p.psi_set_rad, &s.psi_actual_rad);
+            // NaN (no pose) wins over every number: the report shows it.
+            self.max_path_error_mm = if path.is_nan() || self.max_path_error_mm.is_nan() {
+                f64::NAN
+            } else {
+                self.max_path_error_mm.max(path)
+            };
+            if self
+                .trace
+                .last()
+                .is_some_and(|t| t.table_cycle != p.table_cycle)
+            {
+                self.last_cycle = std::mem::take(&mut self.trace);
+            }
+            self.trace.push(TracePoint {
+                table_cycle: p.table_cycle,
+                t_cycle_s: p.t_cycle_s,
+                tau_ff_nm: p.tau_ff_nm,
+                tau_actual_nm: s.tau_actual_nm,
+                error_rad: std::array::from_fn(|j| p.psi_set_rad[j] - s.psi_actual_rad[j]),
+            });
             for (j, m) in self.motors.iter_mut().enumerate() {
+                let tau = s.tau_actual_nm[j].abs();
+                m.max_torque_actual_nm = m.max_torque_actual_nm.max(tau);
+                if settled {
+                    m.max_settled_torque_actual_nm = m.max_settled_torque_actual_nm.max(tau);
+                }
+                m.saturated_ticks += u64::from(tau >= self.saturated_at_nm[j]);
                 let err = (p.psi_set_rad[j] - s.psi_actual_rad[j]).abs();
                 m.max_tracking_error_rad = m.max_tracking_error_rad.max(err);
                 let track = (s.tau_actual_nm[j] - p.tau_ff_nm[j]).abs();
@@ -453,9 +596,56 @@ impl Accumulator {
             streamed_ticks: self.streamed,
             settled_ticks: self.settled,
             bad_frames: last.bad_frames,
+            max_path_error_mm: self.max_path_error_mm,
             motors,
             ..Summary::default()
         }
+    }
+
+    /// Draws the last whole streamed cycle (or the one streaming, if none ended) into `dir`.
+    fn plot(&self, dir: &Path, s: &Summary) -> anyhow::Result<()> {
+        std::fs::create_dir_all(dir).with_context(|| format!("--plot {}", dir.display()))?;
+        let points = if self.last_cycle.is_empty() {
+            &self.trace
+        } else {
+            &self.last_cycle
+        };
+        let what = format!(
+            "{} on the {} plant",
+            Path::new(&s.table)
+                .file_name()
+                .map_or_else(|| s.table.clone(), |n| n.to_string_lossy().into_owned()),
+            s.plant
+        );
+        let series =
+            |f: &dyn Fn(&TracePoint, usize) -> f64, j: usize, suffix: &str, dashed| Series {
+                name: format!("{}{suffix}", MOTOR_NAMES[j]),
+                points: points.iter().map(|t| (t.t_cycle_s, f(t, j))).collect(),
+                color: color(j),
+                dashed,
+            };
+        let mut torque = Vec::new();
+        for j in 0..4 {
+            torque.push(series(&|t, j| t.tau_actual_nm[j], j, " actual", false));
+            torque.push(series(&|t, j| t.tau_ff_nm[j], j, " feed-forward", true));
+        }
+        line_chart(
+            &dir.join("replay-torque.svg"),
+            &format!("Torque: {what}"),
+            "t in cycle (s)",
+            "torque (N m)",
+            &torque,
+        )?;
+        let error: Vec<Series> = (0..4)
+            .map(|j| series(&|t, j| 1e3 * t.error_rad[j], j, "", false))
+            .collect();
+        line_chart(
+            &dir.join("replay-tracking-error.svg"),
+            &format!("Tracking error: {what}"),
+            "t in cycle (s)",
+            "psi_set - psi_actual (mrad)",
+            &error,
+        )
     }
 }
 
@@ -663,7 +853,7 @@ mod tests {
         let plan = plan_adept(&cfg, req).unwrap();
         let period_s = f64::from(cell.rt.period_us) / 1e6;
         let table = table_from_plan(&plan, &cfg.robot, period_s, 7).unwrap();
-        Accumulator::new(&cell, &table)
+        Accumulator::new(&cell, &table, [f64::NAN; 4], cfg.robot)
     }
 
     /// A streamed tick whose drive torque is `tau_ff + u` on every motor.

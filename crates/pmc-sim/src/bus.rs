@@ -4,12 +4,18 @@
 //!
 //! One thread. The socket has a read timeout of [`TICK`], so timers (heartbeats, timed
 //! faults) run at least that often and a stop request is seen within it.
+//!
+//! A frame's time is when the kernel took it in (SO_TIMESTAMPNS), not when this loop read it:
+//! on a loaded machine the loop may read a burst of queued frames late, and the drives must
+//! still see the SYNCs as far apart as the master sent them (the twin judges skipped SYNCs by
+//! it). Time never runs backwards for the drives: a frame stamped before the last time they
+//! were given gets that time.
 
 #![forbid(unsafe_code)]
 
 use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 
 use super::sim::{DriveSim, SimFrames};
 use pmc_proto::can::InterfaceName;
@@ -92,6 +98,26 @@ pub fn run_drive_sim(
         .map_err(|source| DriveSimRunError::Setup { interface, source })?;
     let start_ns = clock.now_ns();
     let elapsed = || Duration::from_nanos(clock.now_ns().saturating_sub(start_ns));
+    let stamped = match bus.enable_receive_timestamps() {
+        Ok(()) => true,
+        Err(e) => {
+            let _ = writeln!(
+                log,
+                "drive-sim: warning: no kernel receive timestamps ({e}): frames are timed when \
+                 read"
+            );
+            false
+        }
+    };
+    let read = || -> Result<(pmc_proto::can::CanFrame, Option<SystemTime>), CanIoError> {
+        if stamped {
+            bus.read_timestamped().map(|(f, t)| (f, Some(t)))
+        } else {
+            bus.read().map(|f| (f, None))
+        }
+    };
+    // The drives' time: a frame's kernel timestamp on the loop's clock, never decreasing.
+    let mut last = Duration::ZERO;
     let mut counts = DriveSimCounts::default();
     let boot = sim.on_tick(Duration::ZERO);
     send(bus, &boot, stop, &mut counts, log)?;
@@ -100,10 +126,17 @@ pub fn run_drive_sim(
         if stopped(stop) {
             return Ok((DriveSimExit::Stopped, counts));
         }
-        match bus.read() {
-            Ok(frame) => {
+        let mut now = None;
+        match read() {
+            Ok((frame, stamp)) => {
                 counts.frames_in += 1;
-                let out = sim.on_frame(&frame, elapsed());
+                let read_at = elapsed();
+                let age = stamp
+                    .and_then(|t| SystemTime::now().duration_since(t).ok())
+                    .unwrap_or(Duration::ZERO);
+                last = read_at.saturating_sub(age).max(last);
+                now = Some(last);
+                let out = sim.on_frame(&frame, last);
                 send(bus, &out, stop, &mut counts, log)?;
             }
             // EINTR: a signal came during the read; the top of the loop sees it.
@@ -111,7 +144,13 @@ pub fn run_drive_sim(
             Err(CanIoError::Unsupported(_)) => counts.unsupported += 1,
             Err(source) => return Err(DriveSimRunError::Read { interface, source }),
         }
-        let out = sim.on_tick(elapsed());
+        // After a frame, the timers run at its time (more may be queued behind it); after a
+        // read that timed out, at the clock's.
+        let now = now.unwrap_or_else(|| {
+            last = elapsed().max(last);
+            last
+        });
+        let out = sim.on_tick(now);
         send(bus, &out, stop, &mut counts, log)?;
         drain_events(sim, log);
         if sim.finished() {

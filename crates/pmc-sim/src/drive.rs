@@ -496,6 +496,37 @@ enum HeartbeatMonitor {
     TimedOut,
 }
 
+/// The SYNC periods the master skipped before a SYNC that came `interval` after the one
+/// before, as the drives of one twin judge it together (docs/drive-sim.md, "Skipped SYNCs on
+/// the twin"). The time says how many periods passed, `round(interval / T) - 1`, but a SYNC
+/// sent late and the next on time look the same; so the fastest drive's targets decide: the
+/// periods count if its new target fits them better than it fits none. With no drive moving,
+/// the time alone decides. At most [`MAX_EXTRAPOLATED_SYNCS`].
+pub(crate) fn twin_skipped_syncs(drives: &[SimDrive], interval: Duration) -> u64 {
+    let Some(first) = drives.first() else {
+        return 0;
+    };
+    let periods = (interval.as_secs_f64() / first.params.period_s).round();
+    let by_time = (periods.max(1.0) as u64 - 1).min(MAX_EXTRAPOLATED_SYNCS);
+    if by_time == 0 {
+        return 0;
+    }
+    let fastest = drives
+        .iter()
+        .filter_map(|d| d.skip_residuals(by_time))
+        .max_by(|a, b| a.2.total_cmp(&b.2));
+    match fastest {
+        Some((with, without, step)) if step >= BRIDGE_MIN_STEP_COUNTS => {
+            if with < without {
+                by_time
+            } else {
+                0
+            }
+        }
+        _ => by_time,
+    }
+}
+
 /// Where a drive's motor turns: on its own rigid inertia (the ideal plant, [`ServoPlant`]),
 /// or as one motor of the physical twin, which the four drives move together.
 pub(crate) enum Shaft<'a> {
@@ -536,6 +567,8 @@ pub struct SimDrive {
     twin_ramp: Option<(f64, f64)>,
     /// CSP samples whose wanted torque `tau_ff + u` exceeded the limit (and was clamped).
     saturated_samples: u64,
+    /// The periods the next SYNC bridges, set by the twin ([`Self::force_skipped`]).
+    forced_missed: Option<u64>,
     position_counts: i32,
     previous_target_counts: i32,
     /// The target's step at the last sample (counts per period): the missed-SYNC extrapolation.
@@ -607,6 +640,7 @@ impl SimDrive {
             twin_state: MotorState::default(),
             twin_ramp: None,
             saturated_samples: 0,
+            forced_missed: None,
             position_counts: cfg.position_counts,
             previous_target_counts: cfg.position_counts,
             target_step_counts: 0,
@@ -771,6 +805,10 @@ impl SimDrive {
         self.power_on(now, &mut out);
         self.timers(now, &mut out, shaft);
         if self.silent {
+            // A drive that stopped answering has no power stage to count on: its brake holds.
+            if let Shaft::Twin { plant, motor } = shaft {
+                plant.set_input(*motor, MotorInput::Held);
+            }
             return out;
         }
         if let Some(node) = heartbeat_producer(frame) {
@@ -1274,11 +1312,15 @@ impl SimDrive {
             self.set_state(Cia402State::Fault);
         }
         self.finish_quick_stop();
-        if let Some(target) = self.pending.and_then(|d| d.target_counts) {
-            let missed = self.missed_syncs(target);
-            if missed > 0 {
-                self.bridge_missed_syncs(missed, now, out, shaft);
-            }
+        let missed = match self.forced_missed.take() {
+            Some(m) => m,
+            None => self
+                .pending
+                .and_then(|d| d.target_counts)
+                .map_or(0, |target| self.missed_syncs(target)),
+        };
+        if missed > 0 {
+            self.bridge_missed_syncs(missed, now, out, shaft);
         }
         if let Some(data) = self.pending.take() {
             self.apply_rpdo(data, out);
@@ -1305,9 +1347,21 @@ impl SimDrive {
     /// of the last targets (`r + m s + a m (m + 1) / 2`) lands nearest the new target. It counts
     /// only if the motor moves (a step of at least [`BRIDGE_MIN_STEP_COUNTS`]), one period
     /// misses the new target by half a step or more, and that `m` explains it four times
-    /// better. A skipped SYNC of a slow motor costs little and is not looked for.
+    /// better. A skipped SYNC of a slow motor costs little and is not looked for; nor is one
+    /// of a motor whose step changes by a quarter or more in a period: a sharply braking
+    /// motion (the 1 Hz heuristic table at 10 ms: steps of 3009 counts changing by -1820)
+    /// fits a skip's parabola that turns round without any SYNC missing (6 periods were
+    /// bridged there that nobody skipped). The time between the frames is no help: the
+    /// simulator may read them late (a loaded machine), and then a real skip looks on time.
     fn missed_syncs(&self, new_target: i32) -> u64 {
         if !(self.state == Cia402State::OperationEnabled && self.csp() && self.was_enabled) {
+            return 0;
+        }
+        // A motion whose step changes by a quarter or more a period is no motion to
+        // extrapolate over several periods.
+        if self.target_step_counts.abs()
+            < 4 * (self.target_step_counts - self.previous_target_step_counts).abs()
+        {
             return 0;
         }
         let (s, a) = (
@@ -1347,16 +1401,56 @@ impl SimDrive {
         out: &mut DriveFrames,
         shaft: &mut Shaft<'_>,
     ) {
+        self.note_missed_syncs(missed);
+        for _ in 0..missed {
+            self.bridge_one_period(now, out, shaft);
+        }
+    }
+
+    /// Counts and logs `missed` skipped SYNC periods about to be bridged.
+    pub(crate) fn note_missed_syncs(&mut self, missed: u64) {
         self.syncs_missed = self.syncs_missed.saturating_add(missed);
         self.event(SimEvent::SyncsMissed { periods: missed });
-        for _ in 0..missed {
-            if self.state == Cia402State::OperationEnabled && self.csp() && self.was_enabled {
-                let step = 2 * self.target_step_counts - self.previous_target_step_counts;
-                let next = i64::from(self.target_counts) + step;
-                self.target_counts = next.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
-            }
-            self.servo_sample(now, out, shaft);
+    }
+
+    /// One bridged period: the target extrapolated (in Operation Enabled in CSP), the servo
+    /// model sampled. The twin's drives take these in step, one period all four at a time.
+    pub(crate) fn bridge_one_period(
+        &mut self,
+        now: Duration,
+        out: &mut DriveFrames,
+        shaft: &mut Shaft<'_>,
+    ) {
+        if self.state == Cia402State::OperationEnabled && self.csp() && self.was_enabled {
+            let step = 2 * self.target_step_counts - self.previous_target_step_counts;
+            let next = i64::from(self.target_counts) + step;
+            self.target_counts = next.clamp(i64::from(i32::MIN), i64::from(i32::MAX)) as i32;
         }
+        self.servo_sample(now, out, shaft);
+    }
+
+    /// How well the pending target fits `periods` skipped SYNCs against none, for the twin's
+    /// judgement ([`twin_skipped_syncs`]): `(residual with them, residual without, |step|)` in
+    /// counts, by the constant-acceleration extrapolation of the last targets. `None` unless
+    /// this drive follows targets in CSP and has a new one.
+    fn skip_residuals(&self, periods: u64) -> Option<(f64, f64, f64)> {
+        if !(self.state == Cia402State::OperationEnabled && self.csp() && self.was_enabled) {
+            return None;
+        }
+        let target = self.pending.and_then(|d| d.target_counts)?;
+        let (s, a) = (
+            self.target_step_counts as f64,
+            (self.target_step_counts - self.previous_target_step_counts) as f64,
+        );
+        let advance = f64::from(target) - f64::from(self.target_counts);
+        let residual = |m: f64| (advance - m * s - m * (m + 1.0) / 2.0 * a).abs();
+        Some((residual(periods as f64 + 1.0), residual(1.0), s.abs()))
+    }
+
+    /// Makes the next SYNC bridge exactly `missed` periods, whatever this drive judges: the
+    /// twin's drives have bridged them already, together ([`twin_skipped_syncs`]).
+    pub(crate) fn force_skipped(&mut self, missed: u64) {
+        self.forced_missed = Some(missed);
     }
 
     /// SYNC periods bridged so far because the master skipped them.

@@ -7,7 +7,9 @@
 
 use core::time::Duration;
 
-use super::drive::{DRIVE_FRAMES_MAX, Shaft, SimDrive, SimDriveConfig, SimEvent};
+use super::drive::{
+    DRIVE_FRAMES_MAX, DriveFrames, Shaft, SimDrive, SimDriveConfig, SimEvent, twin_skipped_syncs,
+};
 use super::fault::SimFaultSwitch;
 use super::twin::{TwinConfig, TwinError, TwinPlant};
 use pmc_config::{CELL_DRIVES, CellConfig};
@@ -98,6 +100,8 @@ pub struct DriveSim {
     drives: [SimDrive; CELL_DRIVES],
     /// The physical twin the drives move; `None`: each drive moves its own ideal plant.
     twin: Option<TwinPlant>,
+    /// When the last SYNC came (the twin's skipped-SYNC judgement).
+    last_sync_at: Option<Duration>,
     exit_after_syncs: Option<u32>,
     syncs: u32,
 }
@@ -110,6 +114,7 @@ impl DriveSim {
         Self {
             drives: cfg.drives.map(SimDrive::new),
             twin: None,
+            last_sync_at: None,
             exit_after_syncs: cfg.exit_after_syncs,
             syncs: 0,
         }
@@ -147,6 +152,38 @@ impl DriveSim {
         }
         if decode_sync(frame).is_ok() {
             self.syncs = self.syncs.saturating_add(1);
+            if let Some(plant) = &mut self.twin {
+                // One robot, one clock: the four drives bridge the same skipped periods, one
+                // period all four at a time, so that each period's four torques move the
+                // robot together (docs/drive-sim.md, "Skipped SYNCs on the twin").
+                let interval = self
+                    .last_sync_at
+                    .map_or(Duration::ZERO, |t| now.saturating_sub(t));
+                let missed = twin_skipped_syncs(&self.drives, interval);
+                if missed > 0 {
+                    for d in &mut self.drives {
+                        d.note_missed_syncs(missed);
+                    }
+                }
+                for _ in 0..missed {
+                    for (motor, d) in self.drives.iter_mut().enumerate() {
+                        let mut frames = DriveFrames::new();
+                        let mut shaft = Shaft::Twin {
+                            plant: &mut *plant,
+                            motor,
+                        };
+                        d.bridge_one_period(now, &mut frames, &mut shaft);
+                        for f in frames {
+                            // Full only if every drive faulted at once; what is left is logged.
+                            let _ = out.push(f);
+                        }
+                    }
+                }
+                for d in &mut self.drives {
+                    d.force_skipped(0);
+                }
+            }
+            self.last_sync_at = Some(now);
         }
         for (motor, d) in self.drives.iter_mut().enumerate() {
             let mut shaft = match &mut self.twin {

@@ -1593,6 +1593,25 @@ fn a_skipped_sync_is_bridged_by_extrapolating_the_target() {
     }
 }
 
+/// A motor braking hard and turning round within a period is no skip, though a parabola over
+/// three periods would fit it (the 1 Hz heuristic table at 10 ms, as measured): nothing is
+/// bridged.
+#[test]
+fn a_sharp_turn_of_the_target_is_no_skip() {
+    let mut m = Master::new(config());
+    m.start_up(100);
+    m.enable();
+    let mut target = START;
+    let steps = (0..200)
+        .map(|_| 417)
+        .chain([1000, 3000, 4829, 3009, -1860, -1860]);
+    for step in steps {
+        target += step;
+        m.tpdo(0x0F, target, 0);
+    }
+    assert_eq!(m.drive.syncs_missed(), 0);
+}
+
 #[test]
 fn a_slow_motor_does_not_look_for_skipped_syncs() {
     // 50 counts per period: under BRIDGE_MIN_STEP_COUNTS, a skip is taken as one period.

@@ -18,8 +18,17 @@ fn repo(path: &str) -> std::path::PathBuf {
         .join(path)
 }
 
+/// rt-config/cell.toml (2 ms period).
 fn cell() -> CellConfig {
     CellConfig::load(&repo("rt-config/cell.toml")).unwrap()
+}
+
+/// rt-config/cell.toml at another SYNC period.
+fn cell_at(period_us: u32) -> CellConfig {
+    let mut c = cell();
+    c.rt.period_us = period_us;
+    c.rt.interpolation = pmc_proto::can::InterpolationPeriod::from_us(period_us).unwrap();
+    c
 }
 
 fn pmc() -> PmcConfig {
@@ -56,8 +65,20 @@ struct Tick {
 /// A master on the four drives: start-up as the executor does it, enable at the table's first
 /// setpoint holding it with its feed-forward, then `cycles` cycles of the table, one RPDO per
 /// drive and one SYNC each 2 ms period.
-fn stream(sim: &mut DriveSim, table: &LookupTable, cycles: u32) -> Vec<Tick> {
-    let cell = cell();
+fn stream(sim: &mut DriveSim, cell: &CellConfig, table: &LookupTable, cycles: u32) -> Vec<Tick> {
+    stream_skipping(sim, cell, table, cycles, &[])
+}
+
+/// [`stream`], with the master skipping the periods in `skips` (counted from the first, 20
+/// of them before the table starts): no RPDO, no SYNC, as when its tick overran; the table's
+/// time runs on.
+fn stream_skipping(
+    sim: &mut DriveSim,
+    cell: &CellConfig,
+    table: &LookupTable,
+    cycles: u32,
+    skips: &[u32],
+) -> Vec<Tick> {
     let period = Duration::from_micros(cell.rt.period_us.into());
     let mut now = Duration::ZERO;
     sim.on_tick(now);
@@ -89,6 +110,9 @@ fn stream(sim: &mut DriveSim, table: &LookupTable, cycles: u32) -> Vec<Tick> {
     let mut enabled_at = None;
     for k in 0..(20 + cycles * ticks_per_cycle) {
         now += period;
+        if skips.contains(&k) {
+            continue;
+        }
         let t = enabled_at.map_or(0.0, |e: u32| f64::from(k - e) * period.as_secs_f64());
         // What the executor sends (pmc_proto::table::command_at): the position of the tick,
         // the feed-forward of the middle of its period.
@@ -147,9 +171,8 @@ fn stream(sim: &mut DriveSim, table: &LookupTable, cycles: u32) -> Vec<Tick> {
     out
 }
 
-fn twin_on(robot: pmc_config::Robot) -> DriveSim {
-    let cell = cell();
-    let mut cfg = DriveSimConfig::from_cell(&cell);
+fn twin_on(robot: pmc_config::Robot, cell: &CellConfig) -> DriveSim {
+    let mut cfg = DriveSimConfig::from_cell(cell);
     let start = table(1.0, Method::Heuristic).records()[0].psi;
     for (d, psi) in cfg.drives.iter_mut().zip(start) {
         d.position_counts = d.units.rad_to_counts(psi).unwrap();
@@ -172,12 +195,18 @@ fn peak(table: &LookupTable) -> f64 {
 
 /// With the planner's own model and no friction, the 1 Hz heuristic table's feed-forward moves
 /// the twin: once settled (the second cycle), the tracking term the drives add stays under 5 %
-/// of the table's peak torque.
+/// of the table's peak torque, at the cell's 2 ms period and at the hil-tests' 10 ms.
 #[test]
 fn the_twin_on_the_planners_model_needs_little_tracking_torque() {
+    for period_us in [2000, 10_000] {
+        settled_tracking_on_the_twin(&cell_at(period_us));
+    }
+}
+
+fn settled_tracking_on_the_twin(cell: &CellConfig) {
     let table = table(1.0, Method::Heuristic);
-    let mut sim = twin_on(pmc().robot);
-    let ticks = stream(&mut sim, &table, 2);
+    let mut sim = twin_on(pmc().robot, cell);
+    let ticks = stream(&mut sim, cell, &table, 2);
     let per_cycle = ticks.len() / 2;
     let settled = &ticks[per_cycle..];
     let tracking = settled
@@ -189,12 +218,19 @@ fn the_twin_on_the_planners_model_needs_little_tracking_torque() {
         .flat_map(|t| t.error_rad)
         .fold(0.0, |m: f64, e| m.max(e.abs()));
     let peak = peak(&table);
-    eprintln!("peak {peak} N m; settled tracking {tracking} N m; error {error} rad");
+    let period = cell.rt.period_us;
+    eprintln!("{period} us: peak {peak} N m; settled tracking {tracking} N m; error {error} rad");
     assert!(
         tracking < 0.05 * peak,
-        "tracking {tracking} N m of peak {peak} N m"
+        "{period} us: tracking {tracking} N m of peak {peak} N m"
     );
-    assert!(sim.drives().iter().all(|d| d.saturated_samples() == 0));
+    for d in sim.drives() {
+        assert_eq!(
+            (d.saturated_samples(), d.syncs_missed()),
+            (0, 0),
+            "{period} us"
+        );
+    }
 }
 
 /// The peak of |tau_ff| per motor over a table's samples.
@@ -229,8 +265,8 @@ fn an_unknown_payload_shows_in_the_torques() {
     )
     .unwrap();
     let heavy_table = table_from_plan(&plan, &heavy_cfg.robot, period_s / 4.0, 2).unwrap();
-    let mut sim = twin_on(heavy_cfg.robot);
-    let ticks = stream(&mut sim, &table, 2);
+    let mut sim = twin_on(heavy_cfg.robot, &cell());
+    let ticks = stream(&mut sim, &cell(), &table, 2);
     let per_cycle = ticks.len() / 2;
     let mut actual = [0.0f64; 4];
     for t in &ticks[per_cycle..] {
@@ -258,4 +294,25 @@ fn an_unknown_payload_shows_in_the_torques() {
             sent[j]
         );
     }
+}
+
+/// The master skips periods (1, then 2, then 3 in a row) in the first cycle: the four drives
+/// bridge exactly those periods, together, and the second cycle is tracked as if nothing had
+/// happened.
+#[test]
+fn skipped_syncs_are_bridged_by_all_four_drives_together() {
+    let table = table(1.0, Method::Heuristic);
+    let cell = cell();
+    let mut sim = twin_on(pmc().robot, &cell);
+    let skips = [100, 200, 201, 300, 301, 302];
+    let ticks = stream_skipping(&mut sim, &cell, &table, 2, &skips);
+    for d in sim.drives() {
+        assert_eq!(d.syncs_missed(), 6, "node {}", d.node());
+    }
+    let second = &ticks[ticks.len() - 500..];
+    let tracking = second
+        .iter()
+        .flat_map(|t| (0..4).map(move |j| (t.tau[j] - t.tau_ff[j]).abs()))
+        .fold(0.0, f64::max);
+    assert!(tracking < 0.05 * peak(&table), "tracking {tracking} N m");
 }

@@ -8,7 +8,7 @@
 #![forbid(unsafe_code)]
 
 use std::io;
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 
 use socketcan::id::FdFlags;
 use socketcan::{
@@ -162,6 +162,33 @@ impl CanBus {
             Inner::Fd(s) => s.write_frame(&to_fd(frame))?,
         }
         Ok(())
+    }
+
+    /// Has the kernel stamp each received frame with the time it took it in (SO_TIMESTAMPNS),
+    /// for [`read_timestamped`](Self::read_timestamped): when the frame was on the bus, not
+    /// when this process got round to reading it.
+    pub fn enable_receive_timestamps(&self) -> Result<(), CanIoError> {
+        match &self.inner {
+            Inner::Classic(s) => s.set_recv_timestamp(true),
+            Inner::Fd(s) => s.set_recv_timestamp(true),
+        }
+        .map_err(CanIoError::from)
+    }
+
+    /// Reads one frame with the kernel's receive time (one `recvmsg` system call); needs
+    /// [`enable_receive_timestamps`](Self::enable_receive_timestamps).
+    pub fn read_timestamped(&self) -> Result<(CanFrame, SystemTime), CanIoError> {
+        match &self.inner {
+            Inner::Classic(s) => {
+                let (f, t) = s.read_frame_with_timestamp()?;
+                let f: CanAnyFrame = f.into();
+                Ok((from_socketcan(&f)?, t))
+            }
+            Inner::Fd(s) => {
+                let (f, t) = s.read_frame_with_timestamp()?;
+                Ok((from_socketcan(&f)?, t))
+            }
+        }
     }
 
     /// Reads one frame (one `read` system call); blocking unless set otherwise.
