@@ -40,7 +40,6 @@ use peppermill::{CanBus, CanFrame, CanIoError, InterfaceName, LookupTable, write
 
 const COUNTS_PER_REV: f64 = 131_072.0;
 const RATED_NM: f64 = 1.3;
-const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
 /// Bursts of crafted frames, one per SYNC seen.
 const BURSTS: usize = 150;
 /// Frames per burst.
@@ -204,7 +203,8 @@ fn counts(psi_rad: f64) -> i32 {
 
 /// The table at executor tick `m` in counts and per mille, encoded here, not by the crate.
 fn expected_at(table: &LookupTable, m: u64) -> [(i32, i16); 4] {
-    let sp = table.setpoint_at(m as f64 * f64::from(PERIOD_US) / 1e6);
+    let period_s = f64::from(PERIOD_US) / 1e6;
+    let sp = table.command_at(m as f64 * period_s, period_s);
     std::array::from_fn(|j| {
         (
             counts(sp.psi[j]),

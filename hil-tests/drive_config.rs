@@ -19,8 +19,9 @@ use std::time::{Duration, Instant};
 
 use peppermill::{CanBus, InterfaceName, SdoAbortCode, SdoRequest, SdoResponse, write_file};
 
-const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
 /// The master's heartbeat watch of the test cell: the shipped 3 x 100 ms.
+/// The drives' watch of the master's heartbeat, the shipped 300 ms (the other hil-tests give
+/// a loaded guest 3 s).
 const MASTER_TIMEOUT_MS: f64 = 300.0;
 
 fn write_table(dir: &Path) -> PathBuf {
@@ -31,7 +32,7 @@ fn write_table(dir: &Path) -> PathBuf {
 
 /// The test cell with `sdo` (`[[drives.sdo]]` tables) added to `[drives]`.
 fn cell_with_sdo(dir: &Path, sdo: &str) -> PathBuf {
-    let cell = cell_toml(dir, &[]);
+    let cell = cell_toml(dir, &[("master-heartbeat-timeout-ms", "300")]);
     let text = std::fs::read_to_string(&cell).unwrap();
     let text = text.replacen("\n[rt]", &format!("\n{sdo}\n[rt]"), 1);
     std::fs::write(&cell, text).unwrap();
@@ -179,7 +180,7 @@ fn a_killed_executor_is_caught_by_every_drives_heartbeat_watch_with_emcy_8130_an
     require_bus();
     let dir = TempDir::new("killed");
     let table = write_table(&dir.0);
-    let cell = cell_toml(&dir.0, &[]);
+    let cell = cell_toml(&dir.0, &[("master-heartbeat-timeout-ms", "300")]);
     // The drives' own SYNC watchdog off: what stops them here must be the heartbeat watch.
     let sim = DriveSim::start(&cell, &table, &["--sync-timeout-ms", "0"]);
     let dump = Candump::start(&dir.0);

@@ -29,7 +29,6 @@ use peppermill::{
 const CYCLES: u64 = 60;
 const COUNTS_PER_REV: f64 = 131_072.0;
 const RATED_NM: f64 = 1.3;
-const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
 
 /// A 0.2 s cycle of 20 samples 10 ms apart, at rest at its start, for the shipped robot model.
 fn table() -> LookupTable {
@@ -103,7 +102,7 @@ fn wire_ticks(dump: &[Dumped]) -> Vec<[Wire; 4]> {
 /// The table at executor tick `m`, encoded independently of the crate's `DriveUnits`.
 fn expected_at(table: &LookupTable, m: u64) -> [(i32, i16); 4] {
     let period_s = f64::from(PERIOD_US) / 1e6;
-    let sp = table.setpoint_at(m as f64 * period_s);
+    let sp = table.command_at(m as f64 * period_s, period_s);
     std::array::from_fn(|j| {
         (
             counts(sp.psi[j]),
@@ -278,7 +277,7 @@ fn executor_streams_a_table_to_scripted_drives_and_stops_in_order() {
         .collect();
     assert!(!streamed.is_empty(), "the table never started");
     let expect = |m: u64| -> [(i32, i16); 4] {
-        let sp = table.setpoint_at(m as f64 * period_s);
+        let sp = table.command_at(m as f64 * period_s, period_s);
         std::array::from_fn(|j| {
             (
                 counts(sp.psi[j]),

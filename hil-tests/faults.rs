@@ -20,8 +20,6 @@ use std::time::{Duration, Instant};
 
 use peppermill::{CanBus, InterfaceName, LookupTable, SdoExpedited, SdoRequest, write_file};
 
-const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
-
 fn pmc() -> &'static str {
     env!("CARGO_BIN_EXE_pmc")
 }
@@ -633,19 +631,25 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
         .unwrap();
-    // The hold: each drive's position actual in its first TPDO in Operation Enabled (0x1237)
-    // after the second executor's start-up (the SDO read of 0x6064 may predate the drive's
-    // last servo step), read from the wire.
+    // The hold: each drive's position actual once it has settled in Operation Enabled (0x1237)
+    // after the second executor's start-up, read from the wire. The executor holds with no
+    // feed-forward, so on drive-sim's twin the robot sags under gravity until the position loop
+    // balances it (about 0.6 rad of motor angle at 10 ms); a table must start where it settled.
+    // Settled: the last 10 TPDOs (100 ms) within 50 counts of each other.
     let t0 = Instant::now();
     let counts: [i64; 4] = loop {
         let d = dump.frames();
         let found = restart_index(&d).map(|r| {
             (0..4)
                 .filter_map(move |j| {
-                    d[r..]
+                    let p: Vec<i64> = d[r..]
                         .iter()
-                        .find(|f| f.1 == 0x181 + j && f.2.len() == 8 && f.2[..2] == [0x37, 0x12])
+                        .filter(|f| f.1 == 0x181 + j && f.2.len() == 8 && f.2[..2] == [0x37, 0x12])
                         .map(|f| i64::from(i32::from_le_bytes([f.2[2], f.2[3], f.2[4], f.2[5]])))
+                        .collect();
+                    let last = p.len().checked_sub(10).map(|k| &p[k..])?;
+                    let (lo, hi) = (last.iter().min()?, last.iter().max()?);
+                    (hi - lo <= 50).then_some(*last.last()?)
                 })
                 .collect::<Vec<i64>>()
         });

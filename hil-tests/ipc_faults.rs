@@ -37,7 +37,6 @@ use peppermill::{
 
 /// Ticks of one cycle of every table here: 20 samples 10 ms apart.
 const CYCLE_TICKS: u64 = 20;
-const START: [f64; 4] = [10.0, -10.0, 200.0, 20.0];
 const PMC: &str = env!("CARGO_BIN_EXE_pmc");
 const SAFETY: Duration = Duration::from_secs(60);
 

@@ -250,7 +250,7 @@ fn the_summary_reads_back_from_a_file() {
 }
 
 #[test]
-fn setpoint_at_allocates_nothing() {
+fn setpoint_at_and_command_at_allocate_nothing() {
     let table = real_table(3.0);
     let cycle = table.header().cycle_time_s;
     let mut sink = 0.0;
@@ -259,12 +259,14 @@ fn setpoint_at_allocates_nothing() {
     for tick in 0..10_000u32 {
         let sp = table.setpoint_at(f64::from(tick) * 0.002);
         sink += sp.psi[0] + sp.psi_dot[1] + sp.tau_ff[2];
+        // What the executor sends: the feed-forward of the period's middle.
+        sink += table.command_at(f64::from(tick) * 0.002, 0.002).tau_ff[3];
     }
     for t in [-cycle, -1e-18, f64::NAN, f64::INFINITY, 1e12] {
-        sink += table.setpoint_at(t).psi[3];
+        sink += table.setpoint_at(t).psi[3] + table.command_at(t, 0.002).tau_ff[0];
     }
     let after = ALLOCATIONS.with(Cell::get);
-    assert_eq!(after - before, 0, "setpoint_at allocated");
+    assert_eq!(after - before, 0, "setpoint_at or command_at allocated");
     assert!(sink.is_finite());
     // The counter does count: one boxed value is one allocation.
     let boxed = std::hint::black_box(Box::new(sink));

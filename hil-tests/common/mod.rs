@@ -12,7 +12,9 @@ pub use drives::ScriptedDrives;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use peppermill::{LookupTable, NodeId, PmcConfig, TableHeader, TableMethod, TableRecord};
+use peppermill::{
+    Dynamics, Kinematics, LookupTable, NodeId, PmcConfig, TableHeader, TableMethod, TableRecord,
+};
 
 /// The bus the hil-tests run on (hil-tests/uml/run.sh creates it).
 pub const IFACE: &str = "vcan0";
@@ -61,16 +63,18 @@ impl Drop for TempDir {
 }
 
 /// The shipped cell at [`PERIOD_US`] with limits a loaded single-CPU guest cannot trip by
-/// accident (heartbeat timeout 3 s, 50 missed TPDOs, 1000 failed or skipped periods; the
+/// accident (heartbeat timeouts 3 s both ways: the executor's watch of the drives and the
+/// drives' of the executor, 50 missed TPDOs, 1000 failed or skipped periods; the
 /// tests of those limits set them back through `overrides`), on [`IFACE`], then `overrides`
 /// (`key = value` lines replacing the line of that key). Written to `dir/cell.toml`.
 pub fn cell_toml(dir: &Path, overrides: &[(&str, &str)]) -> PathBuf {
     let mut text = std::fs::read_to_string(manifest().join("rt-config/cell.toml")).unwrap();
     let period = PERIOD_US.to_string();
     let iface = format!("\"{IFACE}\"");
-    let base: [(&str, &str); 6] = [
+    let base: [(&str, &str); 7] = [
         ("period-us", &period),
         ("heartbeat-consumer-timeout-ms", "3000"),
+        ("master-heartbeat-timeout-ms", "3000"),
         ("missed-tpdo-limit", "50"),
         ("tx-fail-limit", "1000"),
         ("skipped-cycle-limit", "1000"),
@@ -117,9 +121,27 @@ pub fn wait_receivers(before: usize, more: usize, what: &str) {
     }
 }
 
+/// The Adept cycle's centre, (0.25, 0.30, -0.40) m with phi = 0: the pose the scripted tables
+/// start at (drive-sim's twin, its default plant, needs the drives to power on at a pose).
+pub const START_POSE: [f64; 4] = [0.25, 0.30, -0.40, 0.0];
+
+/// The motor angles of [`START_POSE`] on rt-config/pmc.toml (rad), by its inverse kinematics
+/// (the test `start_is_the_start_poses_motor_angles` below checks them).
+pub const START: [f64; 4] = [
+    84.17688940166866,
+    -72.902743277821,
+    276.70606519811935,
+    88.21050598273176,
+];
+
 /// `n` samples 10 ms apart starting at rest at `start`, motor `j` swinging `amp (j + 1)` rad.
+/// The feed-forward is what the motion roughly needs: the motors' own inertial torque and the
+/// static torque at [`START_POSE`] (drive-sim's twin moves a real robot with it; the tests check
+/// only that the executor streams the table's values).
 pub fn wave(table_id: u64, start: [f64; 4], amp: f64, n: usize) -> LookupTable {
     let robot = PmcConfig::load(&manifest().join("rt-config/pmc.toml")).unwrap();
+    let hold = robot.robot.static_torque(&START_POSE).unwrap();
+    let j_eq = robot.robot.inertia.motor_inertia;
     let h = 0.01;
     let cycle = n as f64 * h;
     let w = std::f64::consts::TAU / cycle;
@@ -136,7 +158,7 @@ pub fn wave(table_id: u64, start: [f64; 4], amp: f64, n: usize) -> LookupTable {
                 let a = amp * (j as f64 + 1.0);
                 r.psi[j] += a * (1.0 - (w * t).cos());
                 r.psi_dot[j] = a * w * (w * t).sin();
-                r.tau_ff[j] = 0.5 + 0.3 * (w * t).sin() - 0.1 * j as f64;
+                r.tau_ff[j] = hold[j] + j_eq * a * w * w * (w * t).cos();
             }
             r
         })
@@ -150,6 +172,15 @@ pub fn wave(table_id: u64, start: [f64; 4], amp: f64, n: usize) -> LookupTable {
         table_id,
     };
     LookupTable::new(header, records).unwrap()
+}
+
+#[test]
+fn start_is_the_start_poses_motor_angles() {
+    let robot = PmcConfig::load(&manifest().join("rt-config/pmc.toml")).unwrap();
+    let psi = robot.robot.inverse_kinematics(&START_POSE).unwrap();
+    for j in 0..4 {
+        assert!((psi[j] - START[j]).abs() < 1e-9, "{psi:?}");
+    }
 }
 
 /// Node `n`.
