@@ -56,6 +56,23 @@ fn cycle_step(c: &mut Criterion) {
     let cfg = CycleConfig::from_cell(&cell);
     let table = table_from_plan(&plan, &pmc.robot, cfg.period_s, 1).unwrap();
     let n_records = table.records().len();
+    // The table read at a tick, alone: the setpoint of the tick, and what the executor sends
+    // (command_at: the feed-forward of the period's middle, a second interpolation).
+    let mut g = c.benchmark_group("table_read");
+    let mut k = 0u64;
+    g.bench_function("setpoint_at", |b| {
+        b.iter(|| {
+            k += 1;
+            black_box(table.setpoint_at(black_box(k as f64 * cfg.period_s)))
+        })
+    });
+    g.bench_function("command_at", |b| {
+        b.iter(|| {
+            k += 1;
+            black_box(table.command_at(black_box(k as f64 * cfg.period_s), cfg.period_s))
+        })
+    });
+    g.finish();
     let first = table.records()[0].psi;
     let counts: [i32; 4] = std::array::from_fn(|j| cfg.units[j].rad_to_counts(first[j]).unwrap());
     let (mut tx, rx) = table_mailbox();

@@ -4,8 +4,9 @@
 //! This root package is the `pmc` binary and the operators' tools (`cli`, `monitor`,
 //! `recording`); the rest lives in one crate per boundary under `crates/` (docs/ARCHITECTURE.md,
 //! "Crates"): pmc-proto (wire and file formats, no_std), pmc-config (the configuration files),
-//! pmc-table (the lookup table), pmc-model (model and planner), pmc-rt (the executor), pmc-sim
-//! (the drive simulator). This library re-exports their public surfaces, so the integration
+//! pmc-table (the lookup table), pmc-dynamics (the robot model), pmc-model (the planner, which
+//! re-exports the model), pmc-rt (the executor), pmc-sim (the drive simulator and its physical
+//! twin). This library re-exports their public surfaces, so the integration
 //! tests, the benchmarks and the binary name every item in one place.
 
 pub mod cli;

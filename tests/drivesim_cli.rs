@@ -58,7 +58,8 @@ fn malformed_switches_name_the_option() {
 
 #[test]
 fn a_missing_interface_is_named() {
-    let e = err_text(&["--iface", "pmcnosuchcan0"]);
+    // The ideal plant: the twin would first refuse the power-on angles 0 (below).
+    let e = err_text(&["--iface", "pmcnosuchcan0", "--plant", "ideal"]);
     assert!(
         e.contains("CAN interface pmcnosuchcan0: cannot open"),
         "{e}"
@@ -71,4 +72,41 @@ fn a_missing_interface_is_named() {
 fn a_position_outside_int32_counts_is_refused() {
     let e = err_text(&["--position-rad", "1e9"]);
     assert!(e.contains("start position of node 1"), "{e}");
+}
+
+#[test]
+fn the_twin_needs_a_start_pose_and_its_options_need_the_twin() {
+    // Power-on at 0 rad: no pose of the robot. Named, with the way out.
+    let e = err_text(&["--iface", "pmcnosuchcan0"]);
+    assert!(
+        e.contains("the power-on motor angles (0.000000, 0.000000, 0.000000, 0.000000) rad are no pose of the twin's robot"),
+        "{e}"
+    );
+    assert!(
+        e.contains("--start-at-table") && e.contains("--plant ideal"),
+        "{e}"
+    );
+    let e = err_text(&["--plant", "ideal", "--twin-robot", "rt-config/pmc.toml"]);
+    assert!(e.contains("--twin-robot needs --plant twin"), "{e}");
+    let e = err_text(&[
+        "--servo-feed-forward-without-inertia",
+        "--position-rad",
+        "1",
+    ]);
+    assert!(
+        e.contains("--servo-feed-forward-without-inertia needs --plant ideal"),
+        "{e}"
+    );
+    let e = err_text(&["--twin-coulomb-nm", "1,2"]);
+    assert!(
+        e.contains("--twin-coulomb-nm takes one value or four"),
+        "{e}"
+    );
+    let e = err_text(&["--drive-peak-torque-nm=-1", "--plant", "ideal"]);
+    assert!(
+        e.contains("--drive-peak-torque-nm -1: must be a finite torque > 0 N m"),
+        "{e}"
+    );
+    let e = err_text(&["--twin-robot", "no/such/robot.toml"]);
+    assert!(e.contains("--twin-robot no/such/robot.toml"), "{e}");
 }

@@ -121,6 +121,8 @@ struct Summary {
     /// moving plate's distance from where the table put it, by the forward kinematics of
     /// --robot (NaN where the kinematics fails).
     max_path_error_mm: f64,
+    /// The same over the settled ticks only (without the recoveries from skipped ticks).
+    max_settled_path_error_mm: f64,
     motors: Vec<MotorSummary>,
 }
 
@@ -352,14 +354,15 @@ fn print_summary(s: &Summary) {
     println!("  deadline misses  {}", s.deadline_misses);
     println!("  CAN errors       {}", s.can_errors);
     println!(
-        "  plant            {}{}; path error at most {:.3} mm",
+        "  plant            {}{}; path error at most {:.3} mm ({:.3} mm settled)",
         s.plant,
         if s.twin_robot.is_empty() {
             String::new()
         } else {
             format!(" ({})", s.twin_robot)
         },
-        s.max_path_error_mm
+        s.max_path_error_mm,
+        s.max_settled_path_error_mm
     );
     println!(
         "  telemetry        {} samples, {} lost by this subscriber, {} dropped by the executor",
@@ -416,6 +419,7 @@ struct Accumulator {
     /// The last pose found by the forward kinematics (the next one's guess).
     guess: Pose,
     max_path_error_mm: f64,
+    max_settled_path_error_mm: f64,
     /// The judged tick pairs of the table cycle being streamed and of the last whole one.
     trace: Vec<TracePoint>,
     last_cycle: Vec<TracePoint>,
@@ -478,6 +482,7 @@ impl Accumulator {
             guess: ForwardKinematicsOptions::default().guess,
             robot,
             max_path_error_mm: 0.0,
+            max_settled_path_error_mm: 0.0,
             trace: Vec::new(),
             last_cycle: Vec::new(),
         }
@@ -533,11 +538,17 @@ impl Accumulator {
             self.settled += u64::from(settled);
             let path = self.path_error_mm(&p.psi_set_rad, &s.psi_actual_rad);
             // NaN (no pose) wins over every number: the report shows it.
-            self.max_path_error_mm = if path.is_nan() || self.max_path_error_mm.is_nan() {
-                f64::NAN
-            } else {
-                self.max_path_error_mm.max(path)
+            let worse = |m: f64| {
+                if path.is_nan() || m.is_nan() {
+                    f64::NAN
+                } else {
+                    m.max(path)
+                }
             };
+            self.max_path_error_mm = worse(self.max_path_error_mm);
+            if settled {
+                self.max_settled_path_error_mm = worse(self.max_settled_path_error_mm);
+            }
             if self
                 .trace
                 .last()
@@ -597,6 +608,7 @@ impl Accumulator {
             settled_ticks: self.settled,
             bad_frames: last.bad_frames,
             max_path_error_mm: self.max_path_error_mm,
+            max_settled_path_error_mm: self.max_settled_path_error_mm,
             motors,
             ..Summary::default()
         }

@@ -440,7 +440,12 @@ pub fn command_at(
     period_s: f64,
 ) -> Setpoint {
     let mut sp = setpoint_at(header, records, t_s);
-    sp.tau_ff = setpoint_at(header, records, t_s + 0.5 * period_s).tau_ff;
+    // The feed-forward alone: the straight line of setpoint_at, without the position's spline.
+    if let Some((r0, r1, u)) = interval(header, records, t_s + 0.5 * period_s) {
+        for j in 0..TABLE_MOTORS {
+            sp.tau_ff[j] = r0.tau_ff[j] + u * (r1.tau_ff[j] - r0.tau_ff[j]);
+        }
+    }
     sp
 }
 
