@@ -30,6 +30,34 @@ fn pmc() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_pmc"))
 }
 
+/// `pmc replay TABLE --cycles N --iface IFACE --cell CELL EXTRA --json`, its output printed;
+/// its exit status and stdout.
+fn replay(
+    table: &std::path::Path,
+    cycles: u64,
+    cell: &std::path::Path,
+    extra: &[&std::ffi::OsStr],
+    bus: &str,
+) -> (std::process::ExitStatus, String) {
+    let out = Command::new(pmc())
+        .arg("replay")
+        .arg(table)
+        .args(["--cycles", &cycles.to_string(), "--iface", IFACE, "--cell"])
+        .arg(cell)
+        .args(extra)
+        .arg("--json")
+        .current_dir(manifest())
+        .output()
+        .expect("pmc replay runs");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    eprintln!(
+        "--- pmc replay ({}) on {bus}\n{stdout}{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status, stdout)
+}
+
 fn num(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
         .as_f64()
@@ -79,21 +107,7 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
         .expect("pmc monitor starts");
     std::thread::sleep(std::time::Duration::from_millis(500));
 
-    let out = Command::new(pmc())
-        .arg("replay")
-        .arg(&table_path)
-        .args(["--cycles", &CYCLES.to_string(), "--iface", IFACE, "--cell"])
-        .arg(&cell_path)
-        .arg("--json")
-        .current_dir(manifest())
-        .output()
-        .expect("pmc replay runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    eprintln!(
-        "--- pmc replay ({}) on {bus}\n{stdout}{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (status, stdout) = replay(&table_path, CYCLES, &cell_path, &[], &bus);
     // The monitor has seen the last sample by now (it polls every few ms); stop it.
     std::thread::sleep(std::time::Duration::from_millis(1000));
     // SAFETY: plain kill(2) on our own child's pid.
@@ -101,7 +115,7 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
     let _ = monitor.wait();
     let monitor_text = std::fs::read_to_string(&monitor_out).unwrap();
     eprintln!("--- pmc monitor --plain\n{monitor_text}");
-    assert!(out.status.success(), "pmc replay failed: {}", out.status);
+    assert!(status.success(), "pmc replay failed: {status}");
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
     check_monitor_lines(&monitor_text, &s);
 
@@ -422,25 +436,9 @@ fn replay_on_the_twin_shows_an_unknown_payload() {
     plan_unscheduled(&robot, &sent_path);
     plan_unscheduled(&heavy, &heavy_path);
 
-    let out = Command::new(pmc())
-        .arg("replay")
-        .arg(&sent_path)
-        .args(["--cycles", &PAYLOAD_CYCLES.to_string(), "--iface", IFACE])
-        .arg("--cell")
-        .arg(&cell_path)
-        .arg("--twin-robot")
-        .arg(&heavy)
-        .arg("--json")
-        .current_dir(manifest())
-        .output()
-        .expect("pmc replay runs");
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    eprintln!(
-        "--- pmc replay ({}) on {bus}\n{stdout}{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "pmc replay failed: {}", out.status);
+    let twin = [std::ffi::OsStr::new("--twin-robot"), heavy.as_os_str()];
+    let (status, stdout) = replay(&sent_path, PAYLOAD_CYCLES, &cell_path, &twin, &bus);
+    assert!(status.success(), "pmc replay failed: {status}");
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
     assert_eq!(s["plant"], "twin");
     assert_eq!(
