@@ -268,14 +268,6 @@ fn executor_streams_a_table_to_scripted_drives_and_stops_in_order() {
     // --- Content: from its first tick the table is streamed, tick m carrying the table at
     // m x period, in counts and per mille; skipped ticks (deadline misses) may leave gaps.
     let period_s = f64::from(PERIOD_US) / 1e6;
-    let streamed: Vec<&[Rpdo1; 4]> = ticks
-        .iter()
-        .filter(|t| {
-            t.iter().all(|r| r.controlword == 0x0F)
-                && t.iter().any(|r| r.torque_offset_permille != 0)
-        })
-        .collect();
-    assert!(!streamed.is_empty(), "the table never started");
     let expect = |m: u64| -> [(i32, i16); 4] {
         let sp = table.command_at(m as f64 * period_s, period_s);
         std::array::from_fn(|j| {
@@ -285,6 +277,20 @@ fn executor_streams_a_table_to_scripted_drives_and_stops_in_order() {
             )
         })
     };
+    // The ticks before hold the start pose with the static torque there (docs/rt.md, "The
+    // hold"), which is not the table's first feed-forward: the table starts at the first tick
+    // that carries its first sample, and runs while the controlword is Enable Operation.
+    let as_pairs = |t: &[Rpdo1; 4]| -> [(i32, i16); 4] {
+        std::array::from_fn(|j| (t[j].target_position_counts, t[j].torque_offset_permille))
+    };
+    let start = ticks
+        .iter()
+        .position(|t| t.iter().all(|r| r.controlword == 0x0F) && as_pairs(t) == expect(0))
+        .expect("the table never started");
+    let streamed: Vec<&[Rpdo1; 4]> = ticks[start..]
+        .iter()
+        .take_while(|t| t.iter().all(|r| r.controlword == 0x0F))
+        .collect();
     let mut m = 0u64;
     let mut skipped = 0;
     for (i, t) in streamed.iter().enumerate() {

@@ -93,6 +93,11 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
         .expect("the 1 Hz heuristic table fits the cell's limits");
     let first = &table.records()[0];
     assert!(first.psi_dot.iter().all(|v| v.abs() <= 0.01), "{first:?}");
+    let table_peak = table
+        .records()
+        .iter()
+        .flat_map(|r| r.tau_ff)
+        .fold(0.0f64, |m, t| m.max(t.abs()));
 
     // `pmc monitor --plain` on the same cell's telemetry, started before the replay: it waits
     // for the executor, then prints one line per completed robot cycle.
@@ -117,6 +122,8 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
     eprintln!("--- pmc monitor --plain\n{monitor_text}");
     assert!(status.success(), "pmc replay failed: {status}");
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    // drive-sim's default plant: the physical twin, on the planner's robot file.
+    assert_eq!(s["plant"], "twin");
     check_monitor_lines(&monitor_text, &s);
 
     let ticks_per_cycle = num(&s, "ticks_per_cycle") as u64;
@@ -197,11 +204,13 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
         // The tracking term is a correction, not the torque: once the servo has settled from
         // skipped or late ticks (a loaded guest has bursts of them; right after one the term
         // recovers the extrapolated target, 1.15 N m seen after 17 skipped ticks), it stays
-        // well under the peak.
+        // under 5 % of the table's peak torque. The drives move the twin on the planner's own
+        // robot file, so what is left is the 10 ms sampling (issue 12; 1.7 % measured).
         let settled = num(m, "max_settled_tracking_torque_nm");
         assert!(
-            settled <= tracking && settled < 1.0,
-            "{name}: settled tracking torque {settled} N m (all ticks: {tracking} N m)"
+            settled <= tracking && settled < 0.05 * table_peak,
+            "{name}: settled tracking torque {settled} N m (all ticks: {tracking} N m), 5 % of \
+             the table's peak {table_peak} N m allowed"
         );
         assert!(
             least > 0.0,

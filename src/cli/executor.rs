@@ -11,7 +11,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, anyhow};
 
-use pmc_config::{CellConfig, PmcConfig};
+use pmc_config::{CellConfig, PmcConfig, Robot};
+use pmc_model::{Dynamics, ForwardKinematicsOptions, Kinematics};
 use pmc_rt::{CanBus, InterfaceName};
 use pmc_rt::{
     Clock, CycleConfig, CycleState, HeartbeatSummary, LastSampleSink, LoopControl, LoopSummary,
@@ -57,6 +58,13 @@ pub struct ExecutorArgs {
 /// publishing thread uses the same period).
 pub(super) const NON_RT_POLL_NS: u64 = 2_000_000;
 
+/// The static torque at the pose of the motor angles `psi`: what holds the robot against
+/// gravity and the payload's wrench while no table runs (docs/rt.md, "The hold").
+fn hold_torque(robot: &Robot, psi: &[f64; 4]) -> Result<[f64; 4], pmc_model::ModelError> {
+    let pose = robot.forward_kinematics(psi, &ForwardKinematicsOptions::default())?;
+    robot.static_torque(&pose)
+}
+
 /// How long an offer may wait for the RT thread's decision at least (ns); longer when the
 /// current table's cycle is long (a switch waits for its boundary).
 const MIN_DECISION_WAIT_NS: u64 = 3_000_000_000;
@@ -67,7 +75,8 @@ pub(super) fn run(args: &ExecutorArgs) -> anyhow::Result<()> {
         cell.can.interface =
             InterfaceName::new(iface).map_err(|e| anyhow!("--iface {iface:?}: {e}"))?;
     }
-    let model_hash = PmcConfig::load(&args.robot)?.robot.model_hash();
+    let robot = PmcConfig::load(&args.robot)?.robot;
+    let model_hash = robot.model_hash();
     let initial = match &args.table {
         Some(path) => Some(load_table(path, &cell, model_hash)?),
         None => None,
@@ -134,6 +143,26 @@ pub(super) fn run(args: &ExecutorArgs) -> anyhow::Result<()> {
         receiver,
         MonotonicClock.now_ns(),
     );
+    let psi = std::array::from_fn(|j| {
+        cell.drives[j]
+            .units
+            .counts_to_rad(started.position_counts[j])
+    });
+    match hold_torque(&robot, &psi) {
+        Ok(tau) => match state.set_hold_torque(tau) {
+            Ok(()) => {
+                eprintln!("holding with the static torque at the start-up pose: {tau:.4?} N m")
+            }
+            Err((drive, e)) => eprintln!(
+                "warning: the static torque at the start-up pose does not fit drive {drive}: \
+                 {e}; holding with no feed-forward"
+            ),
+        },
+        Err(e) => eprintln!(
+            "warning: the drives' positions are no pose of the robot ({e}): holding with no \
+             feed-forward, so gravity is not compensated until a table runs"
+        ),
+    }
     let mut queue = telemetry_queue();
     let (mut producer, consumer) = queue.split();
     let rt_done = AtomicBool::new(false);

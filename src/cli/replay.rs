@@ -69,7 +69,7 @@ struct MotorSummary {
     max_tracking_error_rad: f64,
     /// max |tau_actual(k + 1) - tau_ff(k)|: the servo model's tracking term (plus rounding).
     max_tracking_torque_nm: f64,
-    /// The same over the settled ticks only ([`SETTLE_US`] on time before them): what the
+    /// The same over the settled ticks only ([`settle_ticks`] on time before them): what the
     /// feed-forward leaves to the servo, without its recovery from skipped or late ticks.
     max_settled_tracking_torque_nm: f64,
     /// least_margin - predicted_margin_at_ticks.
@@ -110,7 +110,7 @@ struct Summary {
     telemetry_lost: u64,
     telemetry_dropped: u64,
     streamed_ticks: u64,
-    /// Streamed tick pairs judged after [`SETTLE_US`] on time (the settled tracking torque's).
+    /// Streamed tick pairs judged after [`settle_ticks`] on time (the settled tracking torque's).
     settled_ticks: u64,
     bad_frames: u64,
     /// What drive-sim's drives moved: "twin" or "ideal".
@@ -277,15 +277,17 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     if args.plant.plant == PlantKind::Twin {
         summary.twin_robot = twin_robot.display().to_string();
     }
-    if let Some(dir) = &args.plot {
-        acc.plot(dir, &summary)?;
-    }
     parse_executor_summary(&stdout, &mut summary);
 
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
         print_summary(&summary);
+    }
+    // After the summary: a picture that cannot be drawn loses no number.
+    if let Some(dir) = &args.plot {
+        acc.plot(dir, &summary)
+            .with_context(|| format!("--plot {}", dir.display()))?;
     }
     if signalled {
         bail!("stopped by a signal before the {} cycles", args.cycles);
@@ -390,10 +392,21 @@ fn print_summary(s: &Summary) {
 }
 
 /// How long the loop must have been on time (no tick skipped, woken less than half a period
-/// late, every TPDO in) before a tick counts as settled. drive-sim's servo (wn = 100 rad/s,
-/// zeta = 1) recovers from a step as (1 + wn t) e^(-wn t): 4 % left after 50 ms, 0.05 % after
-/// 100 ms. At the hil-tests' 10 ms period that is 10 ticks.
+/// late, every TPDO in) before a tick counts as settled, at least. drive-sim's servo (wn =
+/// 100 rad/s, zeta = 1) recovers from a step as (1 + wn t) e^(-wn t): 4 % left after 50 ms,
+/// 0.05 % after 100 ms, i.e. after wn t = 10.
 const SETTLE_US: u64 = 100_000;
+
+/// The same in periods, at least: drive-sim cuts wn to 0.25 / T at long periods (25 rad/s at
+/// 10 ms), so wn t = 10 takes 40 periods there (400 ms), not 100 ms.
+const SETTLE_PERIODS: u64 = 40;
+
+/// Ticks on time before a tick counts as settled at a period of `period_us`.
+fn settle_ticks(period_us: u32) -> u64 {
+    SETTLE_US
+        .div_ceil(u64::from(period_us).max(1))
+        .max(SETTLE_PERIODS)
+}
 
 /// Collects the telemetry of the ticks that streamed the table.
 struct Accumulator {
@@ -406,7 +419,7 @@ struct Accumulator {
     seen_margin: bool,
     /// Half the cell's period: a later wake-up disturbs the servo.
     late_ns: u64,
-    /// [`SETTLE_US`] in ticks of the cell's period.
+    /// [`settle_ticks`] of the cell's period.
     settle_ticks: u64,
     /// Ticks on time in a row up to the last sample.
     on_time: u64,
@@ -473,7 +486,7 @@ impl Accumulator {
             last: None,
             seen_margin: false,
             late_ns: u64::from(cell.rt.period_us) * 500,
-            settle_ticks: SETTLE_US.div_ceil(u64::from(cell.rt.period_us).max(1)),
+            settle_ticks: settle_ticks(cell.rt.period_us),
             on_time: 0,
             settled: 0,
             saturated_at_nm: std::array::from_fn(|j| {
@@ -622,6 +635,9 @@ impl Accumulator {
         } else {
             &self.last_cycle
         };
+        if points.is_empty() {
+            bail!("no streamed tick to draw");
+        }
         let what = format!(
             "{} on the {} plant",
             Path::new(&s.table)
@@ -851,7 +867,7 @@ mod tests {
     use super::*;
     use crate::{Method, PlanRequest, PmcConfig, plan_adept, table_from_plan};
 
-    /// An accumulator for a 10 ms cell, as the hil-tests run: 10 ticks to settle.
+    /// An accumulator for a 10 ms cell, as the hil-tests run: 40 ticks to settle.
     fn accumulator() -> Accumulator {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let mut cell = CellConfig::load(&root.join("rt-config/cell.toml")).unwrap();
@@ -884,9 +900,19 @@ mod tests {
     }
 
     #[test]
+    fn settling_takes_100_ms_or_40_periods() {
+        assert_eq!(settle_ticks(2000), 50);
+        assert_eq!(settle_ticks(1000), 100);
+        assert_eq!(settle_ticks(10_000), 40);
+        assert_eq!(settle_ticks(5000), 40);
+    }
+
+    #[test]
     fn the_settled_tracking_torque_leaves_out_the_ticks_after_a_skipped_late_or_silent_one() {
         let mut acc = accumulator();
-        assert_eq!(acc.settle_ticks, 10);
+        // 10 ticks to settle here (the rule's own test is above), so the runs below stay short.
+        assert_eq!(acc.settle_ticks, 40);
+        acc.settle_ticks = 10;
         let late = acc.late_ns;
         let mut tick = 0;
         let feed = |acc: &mut Accumulator, tick: &mut u64, n, misses, latency, u| {

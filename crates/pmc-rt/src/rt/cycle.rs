@@ -399,6 +399,9 @@ struct Drive {
     /// drive is enabled, then frozen.
     hold_counts: i32,
     hold_frozen: bool,
+    /// Torque offset sent while holding (per mille): the static torque at the start-up pose
+    /// ([`CycleState::set_hold_torque`]), 0 unless set.
+    hold_torque_permille: i16,
     controlword: u16,
     target_counts: i32,
     torque_offset_permille: i16,
@@ -437,6 +440,28 @@ pub struct CycleState {
 }
 
 impl CycleState {
+    /// Sets the torque offset sent while enabling and holding (N m, per motor): the static
+    /// torque at the start-up pose, so that a drive whose brake opens holds the robot against
+    /// gravity instead of letting it sag until its position loop balances it (docs/rt.md,
+    /// "The hold"). Call before the first tick (not on the RT thread). Fails, changing
+    /// nothing, naming the motor, if a torque is no per-mille value of its drive.
+    pub fn set_hold_torque(
+        &mut self,
+        torque_nm: [f64; CELL_DRIVES],
+    ) -> Result<(), (DriveId, UnitConvertError)> {
+        let mut permille = [0i16; CELL_DRIVES];
+        for (j, d) in self.drives.iter().enumerate() {
+            permille[j] = d
+                .units
+                .nm_to_permille(torque_nm[j])
+                .map_err(|e| (d.id, e))?;
+        }
+        for (d, p) in self.drives.iter_mut().zip(permille) {
+            d.hold_torque_permille = p;
+        }
+        Ok(())
+    }
+
     /// The state before the first tick: phase Enabling, no table, every target at
     /// `seed_counts` (the positions read at start-up), heartbeats counted from `now_ns`.
     pub fn new(
@@ -460,6 +485,7 @@ impl CycleState {
             last_heartbeat_ns: now_ns,
             hold_counts: seed_counts[j],
             hold_frozen: false,
+            hold_torque_permille: 0,
             controlword: Cia402Command::DisableVoltage.controlword(),
             target_counts: seed_counts[j],
             torque_offset_permille: 0,
@@ -801,7 +827,7 @@ impl CycleState {
                 d.hold_counts = d.position_actual_counts;
             }
             d.target_counts = d.hold_counts;
-            d.torque_offset_permille = 0;
+            d.torque_offset_permille = d.hold_torque_permille;
         }
         self.set_hold_setpoint();
         if all_enabled {
@@ -829,7 +855,7 @@ impl CycleState {
             for d in &mut self.drives {
                 d.controlword = Cia402Command::EnableOperation.controlword();
                 d.target_counts = d.hold_counts;
-                d.torque_offset_permille = 0;
+                d.torque_offset_permille = d.hold_torque_permille;
             }
             self.set_hold_setpoint();
             return;
@@ -1031,9 +1057,9 @@ impl CycleState {
     fn set_hold_setpoint(&mut self) {
         for (j, d) in self.drives.iter().enumerate() {
             self.setpoint.psi[j] = d.units.counts_to_rad(d.hold_counts);
+            self.setpoint.tau_ff[j] = d.units.permille_to_nm(d.hold_torque_permille);
         }
         self.setpoint.psi_dot = [0.0; CELL_DRIVES];
-        self.setpoint.tau_ff = [0.0; CELL_DRIVES];
     }
 
     fn encode(&mut self) {
@@ -1323,6 +1349,43 @@ mod tests {
         assert_eq!(rig.st.hold_counts()[1], seed[1] + 7);
         assert_eq!(rig.st.telemetry().table_id, 0);
         assert_eq!(rig.st.telemetry().flags & FLAG_TABLE_ACTIVE, 0);
+    }
+
+    /// The hold torque goes out while enabling and while holding with no table, in per mille;
+    /// a table's feed-forward replaces it; a torque no drive can take changes nothing.
+    #[test]
+    fn the_hold_torque_is_sent_while_enabling_and_holding() {
+        let mut rig = Rig::new();
+        let hold = [0.039, 0.047, -0.041, -0.043];
+        rig.st.set_hold_torque(hold).unwrap();
+        let expect: [i16; 4] =
+            core::array::from_fn(|j| rig.cfg.units[j].nm_to_permille(hold[j]).unwrap());
+        rig.status = [0x0250; 4]; // Switch On Disabled
+        let out = rig.step();
+        for j in 0..4 {
+            assert_eq!(
+                rpdo(&out[j]).torque_offset_permille,
+                expect[j],
+                "enabling, motor {j}"
+            );
+        }
+        rig.status = [SW_OE; 4];
+        for _ in 0..3 {
+            let out = rig.step();
+            for j in 0..4 {
+                assert_eq!(
+                    rpdo(&out[j]).torque_offset_permille,
+                    expect[j],
+                    "holding, motor {j}"
+                );
+            }
+        }
+        assert_eq!(rig.st.phase(), Phase::Running);
+        assert!((rig.st.telemetry().tau_ff_nm[1] - 0.047).abs() < 1e-3);
+        let err = rig.st.set_hold_torque([0.0, 1e6, 0.0, 0.0]).unwrap_err();
+        assert_eq!(err.0.motor, 1);
+        let out = rig.step();
+        assert_eq!(rpdo(&out[1]).torque_offset_permille, expect[1], "unchanged");
     }
 
     #[test]
