@@ -389,9 +389,17 @@ fn random_and_malformed_frames_are_counted_and_never_reach_a_setpoint() {
         .and_then(|r| r.split_whitespace().next())
         .and_then(|n| n.parse().ok())
         .expect("summary names the deadline misses");
-    let streamed: Vec<_> = ticks
+    // From the first tick that carries the table's first sample (the hold before it sends the
+    // static torque at the start pose, docs/rt.md "The hold"), while Enable Operation.
+    let pairs =
+        |t: &[(u16, i32, i16); 4]| -> [(i32, i16); 4] { std::array::from_fn(|j| (t[j].1, t[j].2)) };
+    let start = ticks
         .iter()
-        .filter(|t| t.iter().all(|r| r.0 == 0x0F) && t.iter().any(|r| r.2 != 0))
+        .position(|t| t.iter().all(|r| r.0 == 0x0F) && pairs(t) == expected_at(&table, 0))
+        .expect("the table never started");
+    let streamed: Vec<_> = ticks[start..]
+        .iter()
+        .take_while(|t| t.iter().all(|r| r.0 == 0x0F))
         .collect();
     assert!(
         streamed.len() >= BURSTS + 30,

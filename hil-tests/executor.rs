@@ -111,14 +111,20 @@ fn expected_at(table: &LookupTable, m: u64) -> [(i32, i16); 4] {
     })
 }
 
-/// Checks that the ticks streaming the table (all 0x0F, some torque) carry the table at
-/// consecutive executor ticks from 0, allowing at most `misses` skipped ticks; returns how many.
+/// Checks that the ticks streaming the table (all 0x0F, from the first that carries the
+/// table's first sample: the hold before sends the static torque, docs/rt.md "The hold") carry
+/// the table at consecutive executor ticks from 0, allowing at most `misses` skipped ticks;
+/// returns how many.
 fn check_streamed(ticks: &[[Wire; 4]], table: &LookupTable, misses: u64) -> u64 {
-    let streamed: Vec<&[Wire; 4]> = ticks
+    let pairs = |t: &[Wire; 4]| -> [(i32, i16); 4] { std::array::from_fn(|j| (t[j].1, t[j].2)) };
+    let start = ticks
         .iter()
-        .filter(|t| t.iter().all(|r| r.0 == 0x0F) && t.iter().any(|r| r.2 != 0))
+        .position(|t| t.iter().all(|r| r.0 == 0x0F) && pairs(t) == expected_at(table, 0))
+        .expect("the table never started");
+    let streamed: Vec<&[Wire; 4]> = ticks[start..]
+        .iter()
+        .take_while(|t| t.iter().all(|r| r.0 == 0x0F))
         .collect();
-    assert!(!streamed.is_empty(), "the table never started");
     let (mut m, mut skipped) = (0u64, 0u64);
     for (i, t) in streamed.iter().enumerate() {
         let got: [(i32, i16); 4] = std::array::from_fn(|j| (t[j].1, t[j].2));
