@@ -632,9 +632,10 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         .spawn()
         .unwrap();
     // The hold: each drive's position actual once it has settled in Operation Enabled (0x1237)
-    // after the second executor's start-up, read from the wire. The executor holds with no
-    // feed-forward, so on drive-sim's twin the robot sags under gravity until the position loop
-    // balances it (about 0.6 rad of motor angle at 10 ms); a table must start where it settled.
+    // after the second executor's start-up, read from the wire. The executor holds with the
+    // static torque of the pose it found (docs/rt.md, "The hold"), but the twin's robot may
+    // still move while the drives take over from their brakes (before the hold torque it sagged
+    // about 0.6 rad of motor angle at 10 ms); a table must start where it settled.
     // Settled: the last 10 TPDOs (100 ms) within 50 counts of each other.
     let t0 = Instant::now();
     let counts: [i64; 4] = loop {
