@@ -567,8 +567,6 @@ pub struct SimDrive {
     twin_ramp: Option<(f64, f64)>,
     /// CSP samples whose wanted torque `tau_ff + u` exceeded the limit (and was clamped).
     saturated_samples: u64,
-    /// The periods the next SYNC bridges, set by the twin ([`Self::force_skipped`]).
-    forced_missed: Option<u64>,
     position_counts: i32,
     previous_target_counts: i32,
     /// The target's step at the last sample (counts per period): the missed-SYNC extrapolation.
@@ -640,7 +638,6 @@ impl SimDrive {
             twin_state: MotorState::default(),
             twin_ramp: None,
             saturated_samples: 0,
-            forced_missed: None,
             position_counts: cfg.position_counts,
             previous_target_counts: cfg.position_counts,
             target_step_counts: 0,
@@ -1312,9 +1309,11 @@ impl SimDrive {
             self.set_state(Cia402State::Fault);
         }
         self.finish_quick_stop();
-        let missed = match self.forced_missed.take() {
-            Some(m) => m,
-            None => self
+        // On the twin, DriveSim has bridged the skipped periods for all four drives already
+        // (`twin_skipped_syncs`): a drive judges alone only on its own ideal plant.
+        let missed = match shaft {
+            Shaft::Twin { .. } => 0,
+            Shaft::Own => self
                 .pending
                 .and_then(|d| d.target_counts)
                 .map_or(0, |target| self.missed_syncs(target)),
@@ -1364,18 +1363,11 @@ impl SimDrive {
         {
             return 0;
         }
-        let (s, a) = (
-            self.target_step_counts as f64,
-            (self.target_step_counts - self.previous_target_step_counts) as f64,
-        );
+        let s = self.target_step_counts as f64;
         if s.abs() < BRIDGE_MIN_STEP_COUNTS {
             return 0;
         }
-        let advance = f64::from(new_target) - f64::from(self.target_counts);
-        let residual = |m: u64| {
-            let m = m as f64;
-            (advance - m * s - m * (m + 1.0) / 2.0 * a).abs()
-        };
+        let residual = |m: u64| self.extrapolation_residual(new_target, m as f64);
         let best = (1..=MAX_EXTRAPOLATED_SYNCS + 1)
             .min_by(|&x, &y| residual(x).total_cmp(&residual(y)))
             .unwrap_or(1);
@@ -1438,19 +1430,21 @@ impl SimDrive {
             return None;
         }
         let target = self.pending.and_then(|d| d.target_counts)?;
-        let (s, a) = (
-            self.target_step_counts as f64,
-            (self.target_step_counts - self.previous_target_step_counts) as f64,
-        );
-        let advance = f64::from(target) - f64::from(self.target_counts);
-        let residual = |m: f64| (advance - m * s - m * (m + 1.0) / 2.0 * a).abs();
-        Some((residual(periods as f64 + 1.0), residual(1.0), s.abs()))
+        Some((
+            self.extrapolation_residual(target, periods as f64 + 1.0),
+            self.extrapolation_residual(target, 1.0),
+            (self.target_step_counts as f64).abs(),
+        ))
     }
 
-    /// Makes the next SYNC bridge exactly `missed` periods, whatever this drive judges: the
-    /// twin's drives have bridged them already, together ([`twin_skipped_syncs`]).
-    pub(crate) fn force_skipped(&mut self, missed: u64) {
-        self.forced_missed = Some(missed);
+    /// How far `new_target` lands from the constant-acceleration extrapolation of the last
+    /// targets over `m` periods, `r + m s + a m (m + 1) / 2` (counts; `s` the last step, `a`
+    /// its change).
+    fn extrapolation_residual(&self, new_target: i32, m: f64) -> f64 {
+        let s = self.target_step_counts as f64;
+        let a = (self.target_step_counts - self.previous_target_step_counts) as f64;
+        let advance = f64::from(new_target) - f64::from(self.target_counts);
+        (advance - m * s - m * (m + 1.0) / 2.0 * a).abs()
     }
 
     /// SYNC periods bridged so far because the master skipped them.

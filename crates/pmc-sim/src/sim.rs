@@ -132,11 +132,6 @@ impl DriveSim {
         })
     }
 
-    /// The twin, if the drives move one.
-    pub fn twin(&self) -> Option<&TwinPlant> {
-        self.twin.as_ref()
-    }
-
     /// The model error that stopped the twin's robot (it left its workspace or reached a
     /// singular pose), once.
     pub fn take_twin_stop(&mut self) -> Option<ModelError> {
@@ -178,9 +173,6 @@ impl DriveSim {
                             let _ = out.push(f);
                         }
                     }
-                }
-                for d in &mut self.drives {
-                    d.force_skipped(0);
                 }
             }
             self.last_sync_at = Some(now);

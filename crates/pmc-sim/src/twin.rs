@@ -203,19 +203,9 @@ impl TwinPlant {
         })
     }
 
-    /// The configuration.
-    pub fn config(&self) -> &TwinConfig {
-        &self.cfg
-    }
-
     /// Periods integrated so far.
     pub fn steps(&self) -> u64 {
         self.steps
-    }
-
-    /// The pose and its velocity now.
-    pub fn pose(&self) -> (Pose, Pose) {
-        (self.x, self.x_dot)
     }
 
     /// Motor `motor`'s state at sample `n`: the plant first advances to `n` (by periods of
@@ -233,11 +223,6 @@ impl TwinPlant {
     /// Sets what drive `motor` applies from now on.
     pub fn set_input(&mut self, motor: usize, input: MotorInput) {
         self.inputs[motor] = input;
-    }
-
-    /// What drive `motor` applies now.
-    pub fn input(&self, motor: usize) -> MotorInput {
-        self.inputs[motor]
     }
 
     /// The model error that stopped the robot, once (for the log).
