@@ -176,19 +176,17 @@ impl MotorEquations {
 
     /// The pose acceleration of motor accelerations `psi_ddot`: `x_ddot = P^-1 (psi_ddot - c)`.
     pub fn pose_acceleration(&self, psi_ddot: &MotorVector) -> Result<Pose, ModelError> {
-        let rhs = Vector4::from(*psi_ddot) - self.convective;
-        match self.dpsi_dx.lu().solve(&rhs) {
-            Some(v) if v.iter().all(|c| c.is_finite()) => Ok([v[0], v[1], v[2], v[3]]),
-            _ => Err(ModelError::Singular {
-                pose: self.pose,
-                cond: f64::INFINITY,
-            }),
-        }
+        self.solve_p(Vector4::from(*psi_ddot) - self.convective)
     }
 
     /// The pose velocity of motor speeds `psi_dot`: `x_dot = P^-1 psi_dot`.
     pub fn pose_velocity(&self, psi_dot: &MotorVector) -> Result<Pose, ModelError> {
-        match self.dpsi_dx.lu().solve(&Vector4::from(*psi_dot)) {
+        self.solve_p(Vector4::from(*psi_dot))
+    }
+
+    /// `P^-1 rhs`, finite, or the pose is singular.
+    fn solve_p(&self, rhs: Vector4<f64>) -> Result<Pose, ModelError> {
+        match self.dpsi_dx.lu().solve(&rhs) {
             Some(v) if v.iter().all(|c| c.is_finite()) => Ok([v[0], v[1], v[2], v[3]]),
             _ => Err(ModelError::Singular {
                 pose: self.pose,
