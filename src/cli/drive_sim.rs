@@ -96,14 +96,25 @@ impl PlantArgs {
     }
 }
 
-/// One value for all four motors, or four in motor order, from `option`.
+/// One value for all four motors, or four in motor order, from `option` (`default` if none
+/// was given).
 pub fn per_motor(option: &str, values: &[f64], default: f64) -> anyhow::Result<[f64; CELL_DRIVES]> {
+    per_motor_named(option, "value", values, default)
+}
+
+/// [`per_motor`], its error naming the values as `what`s ("takes one angle or four").
+fn per_motor_named(
+    option: &str,
+    what: &str,
+    values: &[f64],
+    default: f64,
+) -> anyhow::Result<[f64; CELL_DRIVES]> {
     match values {
         [] => Ok([default; CELL_DRIVES]),
         &[one] => Ok([one; CELL_DRIVES]),
         &[a, b, c, d] => Ok([a, b, c, d]),
         other => anyhow::bail!(
-            "{option} takes one value or four (motor order), not {}",
+            "{option} takes one {what} or four (motor order), not {}",
             other.len()
         ),
     }
@@ -321,15 +332,7 @@ fn start_angles(args: &DriveSimArgs) -> anyhow::Result<[f64; CELL_DRIVES]> {
             .with_context(|| format!("{}: the table has no samples", path.display()))?;
         return Ok(first.psi);
     }
-    match args.position_rad.as_slice() {
-        [] => Ok([0.0; CELL_DRIVES]),
-        &[one] => Ok([one; CELL_DRIVES]),
-        &[a, b, c, d] => Ok([a, b, c, d]),
-        other => anyhow::bail!(
-            "--position-rad takes one angle or four (motor order), not {}",
-            other.len()
-        ),
-    }
+    per_motor_named("--position-rad", "angle", &args.position_rad, 0.0)
 }
 
 fn motor_of(cfg: &DriveSimConfig, node: u8) -> usize {
