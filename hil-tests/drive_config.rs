@@ -14,7 +14,7 @@ mod common;
 use common::*;
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Output};
 use std::time::{Duration, Instant};
 
 use peppermill::{CanBus, InterfaceName, SdoAbortCode, SdoRequest, SdoResponse, write_file};
@@ -39,21 +39,9 @@ fn cell_with_sdo(dir: &Path, sdo: &str) -> PathBuf {
     cell
 }
 
+/// `pmc executor` on vcan0 streaming `table`, without iceoryx2.
 fn executor(cell: &Path, table: &Path, cycles: Option<u64>) -> Child {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_pmc"));
-    c.args(["executor", "--cell"])
-        .arg(cell)
-        .args(["--robot", "rt-config/pmc.toml", "--no-ipc", "--table"])
-        .arg(table)
-        .args(["--iface", IFACE]);
-    if let Some(n) = cycles {
-        c.args(["--cycles", &n.to_string()]);
-    }
-    c.current_dir(manifest())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("pmc executor runs")
+    spawn_executor(cell, table, cycles, &["--no-ipc"])
 }
 
 fn finish(child: Child) -> (bool, String) {

@@ -107,25 +107,6 @@ fn check_orderly_stop(dump: &[Dumped], ticks: &[WireTick], k: usize) {
 
 // --- Processes -------------------------------------------------------------------------------
 
-/// `pmc executor` on vcan0 streaming `table`, `--cycles` if given, extra args.
-fn spawn_executor(cell: &Path, table: &Path, cycles: Option<u64>, extra: &[&str]) -> Child {
-    let mut c = Command::new(pmc());
-    c.args(["executor", "--cell"])
-        .arg(cell)
-        .args(["--robot", "rt-config/pmc.toml", "--table"])
-        .arg(table)
-        .args(["--iface", IFACE])
-        .args(extra);
-    if let Some(n) = cycles {
-        c.args(["--cycles", &n.to_string()]);
-    }
-    c.current_dir(manifest())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("pmc executor runs")
-}
-
 struct Run {
     ok: bool,
     stdout: String,

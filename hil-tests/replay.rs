@@ -72,16 +72,10 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
     let cell_path = cell_toml(&dir.0, &[]);
     let table_path = dir.0.join("T.pmct");
 
-    let plan = Command::new(pmc())
-        .args(["plan", "--freq", "1", "--method", "heuristic", "--out"])
-        .arg(&table_path)
-        .current_dir(manifest())
-        .output()
-        .expect("pmc plan runs");
-    assert!(
-        plan.status.success(),
-        "pmc plan: {}",
-        String::from_utf8_lossy(&plan.stderr)
+    plan_1_hz(
+        "heuristic",
+        &manifest().join("rt-config/pmc.toml"),
+        &table_path,
     );
 
     // The cell accepts the table (positions, speeds, torques; the executor checks it too) and
@@ -376,10 +370,10 @@ fn record_captures_every_frame_on_the_bus_as_candump_sees_it() {
     );
 }
 
-/// `pmc plan --freq 1 --method none` on `robot` into `out`.
-fn plan_unscheduled(robot: &std::path::Path, out: &std::path::Path) {
+/// `pmc plan --freq 1 --method METHOD` on `robot` into `out`.
+fn plan_1_hz(method: &str, robot: &std::path::Path, out: &std::path::Path) {
     let plan = Command::new(pmc())
-        .args(["plan", "--freq", "1", "--method", "none", "--robot"])
+        .args(["plan", "--freq", "1", "--method", method, "--robot"])
         .arg(robot)
         .arg("--out")
         .arg(out)
@@ -442,8 +436,8 @@ fn replay_on_the_twin_shows_an_unknown_payload() {
     )
     .unwrap();
     let (sent_path, heavy_path) = (dir.0.join("T.pmct"), dir.0.join("heavy.pmct"));
-    plan_unscheduled(&robot, &sent_path);
-    plan_unscheduled(&heavy, &heavy_path);
+    plan_1_hz("none", &robot, &sent_path);
+    plan_1_hz("none", &heavy, &heavy_path);
 
     let twin = [std::ffi::OsStr::new("--twin-robot"), heavy.as_os_str()];
     let (status, stdout) = replay(&sent_path, PAYLOAD_CYCLES, &cell_path, &twin, &bus);

@@ -183,6 +183,30 @@ fn start_is_the_start_poses_motor_angles() {
     }
 }
 
+/// `pmc executor` on vcan0 streaming `table`, `--cycles` if given, extra args.
+pub fn spawn_executor(
+    cell: &Path,
+    table: &Path,
+    cycles: Option<u64>,
+    extra: &[&str],
+) -> std::process::Child {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_pmc"));
+    c.args(["executor", "--cell"])
+        .arg(cell)
+        .args(["--robot", "rt-config/pmc.toml", "--table"])
+        .arg(table)
+        .args(["--iface", IFACE])
+        .args(extra);
+    if let Some(n) = cycles {
+        c.args(["--cycles", &n.to_string()]);
+    }
+    c.current_dir(manifest())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("pmc executor runs")
+}
+
 /// Node `n`.
 pub fn node(n: u8) -> NodeId {
     NodeId::new(n).unwrap()
