@@ -185,12 +185,9 @@ fn twin_on(robot: pmc_config::Robot, cell: &CellConfig) -> DriveSim {
     DriveSim::with_twin(&cfg, twin).unwrap()
 }
 
+/// The table's peak |tau_ff| over all motors.
 fn peak(table: &LookupTable) -> f64 {
-    table
-        .records()
-        .iter()
-        .flat_map(|r| r.tau_ff)
-        .fold(0.0, |m: f64, t| m.max(t.abs()))
+    peaks(table).into_iter().fold(0.0, f64::max)
 }
 
 /// With the planner's own model and no friction, the 1 Hz heuristic table's feed-forward moves
@@ -315,4 +312,34 @@ fn skipped_syncs_are_bridged_by_all_four_drives_together() {
         .flat_map(|t| (0..4).map(move |j| (t.tau[j] - t.tau_ff[j]).abs()))
         .fold(0.0, f64::max);
     assert!(tracking < 0.05 * peak(&table), "tracking {tracking} N m");
+}
+
+/// What bridging costs where the motion turns sharply, at the hil-tests' 10 ms (the numbers of
+/// docs/drive-sim.md, "Skipped SYNCs on the twin"): 2 skipped periods in a row, then 5, in the
+/// 1 Hz heuristic table's second cycle. Both are bridged exactly; the tracking torque of that
+/// cycle shows the guess (measured 0.59 N m and 3.02 N m against 0.008 N m without a skip).
+#[test]
+fn skips_in_a_sharp_turn_at_10_ms_cost_tracking_torque() {
+    let table = table(1.0, Method::Heuristic);
+    let cell = cell_at(10_000);
+    for (skips, bound) in [
+        (&[110, 111][..], 1.0),
+        (&[130, 131, 132, 133, 134][..], 4.0),
+    ] {
+        let mut sim = twin_on(pmc().robot, &cell);
+        let ticks = stream_skipping(&mut sim, &cell, &table, 2, skips);
+        for d in sim.drives() {
+            assert_eq!(d.syncs_missed(), skips.len() as u64, "{skips:?}");
+        }
+        let second = &ticks[ticks.len() / 2..];
+        let tracking = second
+            .iter()
+            .flat_map(|t| (0..4).map(move |j| (t.tau[j] - t.tau_ff[j]).abs()))
+            .fold(0.0, f64::max);
+        eprintln!("{} skipped: tracking {tracking} N m", skips.len());
+        assert!(
+            tracking > 0.05 && tracking < bound,
+            "{skips:?}: {tracking} N m"
+        );
+    }
 }
