@@ -64,7 +64,8 @@ impl Drop for TempDir {
 
 /// The shipped cell at [`PERIOD_US`] with limits a loaded single-CPU guest cannot trip by
 /// accident (heartbeat timeouts 3 s both ways: the executor's watch of the drives and the
-/// drives' of the executor, 50 missed TPDOs, 1000 failed or skipped periods; the
+/// drives' of the executor, 300 missed TPDOs (3 s: a stalled guest's drive-sim was seen
+/// missing 50 in a row), 1000 failed or skipped periods; the
 /// tests of those limits set them back through `overrides`), on [`IFACE`], then `overrides`
 /// (`key = value` lines replacing the line of that key). Written to `dir/cell.toml`.
 pub fn cell_toml(dir: &Path, overrides: &[(&str, &str)]) -> PathBuf {
@@ -75,7 +76,7 @@ pub fn cell_toml(dir: &Path, overrides: &[(&str, &str)]) -> PathBuf {
         ("period-us", &period),
         ("heartbeat-consumer-timeout-ms", "3000"),
         ("master-heartbeat-timeout-ms", "3000"),
-        ("missed-tpdo-limit", "50"),
+        ("missed-tpdo-limit", "300"),
         ("tx-fail-limit", "1000"),
         ("skipped-cycle-limit", "1000"),
         ("interface", &iface),
