@@ -267,11 +267,18 @@ fn random_and_malformed_frames_are_counted_and_never_reach_a_setpoint() {
     let bus = CanBus::open(InterfaceName::new(IFACE).unwrap(), false).expect("open vcan0");
     bus.set_read_timeout(Some(Duration::from_millis(50)))
         .unwrap();
-    // Streaming: node 1's RPDO1 with controlword 0x0F (Operation Enabled) and a torque offset.
+    // Streaming: node 1's RPDO1 with controlword 0x0F (Operation Enabled) carrying the table's
+    // first sample (the hold before it sends the static torque at the start pose, docs/rt.md
+    // "The hold", so a non-zero torque offset alone is no sign of the table).
+    let (first_counts, first_permille) = expected_at(&table, 0)[0];
     let deadline = Instant::now() + Duration::from_secs(60);
     loop {
         let f = wait_for(&bus, 0x201, deadline);
-        if f.data()[..2] == [0x0F, 0x00] && f.data()[6..8] != [0, 0] {
+        let d = f.data();
+        if d[..2] == [0x0F, 0x00]
+            && i32::from_le_bytes([d[2], d[3], d[4], d[5]]) == first_counts
+            && i16::from_le_bytes([d[6], d[7]]) == first_permille
+        {
             break;
         }
     }
