@@ -1,7 +1,22 @@
 //! The telemetry payload: one sample per executor cycle (tick), published off the RT thread.
 
 /// Version of [`TelemetrySample`]'s layout; bump on any change. Subscribers refuse another.
-pub const TELEMETRY_SCHEMA_VERSION: u32 = 1;
+pub const TELEMETRY_SCHEMA_VERSION: u32 = 2;
+
+/// [`TelemetrySample::path_state`]: on the schedule (or holding with no table).
+pub const PATH_ON_SCHEDULE: u8 = 0;
+/// Decelerating along the path to rest (a controlled stop, requested or a fault's reaction).
+pub const PATH_STOPPING: u8 = 1;
+/// At rest on the path, holding, power kept.
+pub const PATH_STOPPED: u8 = 2;
+/// Accelerating along the path back to the schedule.
+pub const PATH_RESUMING: u8 = 3;
+/// Running to the end of the cycle, then holding at the table's start.
+pub const PATH_STOP_AT_CYCLE_END: u8 = 4;
+/// A one-shot motion ended: holding at its end pose.
+pub const PATH_MOTION_DONE: u8 = 5;
+/// Changing speed to a new override (ramping the rate).
+pub const PATH_OVERRIDE_RAMP: u8 = 6;
 
 /// One executor cycle as the monitor and recorders see it. Plain old data, `#[repr(C)]`, no
 /// pointers: it crosses process boundaries in shared memory. Motor arrays are in the order
@@ -56,8 +71,19 @@ pub struct TelemetrySample {
     pub tpdo_missing: [u8; 4],
     /// Method code of the table in use (see docs/table-format.md).
     pub method: u8,
+    /// Where the playback is along the path: `PATH_ON_SCHEDULE`, `PATH_STOPPING`, ...
+    pub path_state: u8,
+    /// Kind of the table in use: 0 cycle, 1 one-shot motion (docs/table-format.md).
+    pub table_kind: u8,
     /// Padding, zero.
-    pub reserved: [u8; 7],
+    pub reserved: [u8; 5],
     /// Frequency of the table in use (Hz).
     pub frequency_hz: f64,
+    /// Rate of the table's time against real time now: 1 on the schedule, the override `K`
+    /// once reached, 0 stopped on the path.
+    pub speed_rate: f64,
+    /// The speed override the operator set (`pmc ctl override K`), 1 unless set.
+    pub speed_override: f64,
+    /// The path parameter of this tick's setpoint (the table's `s`; 0 for a v1 table).
+    pub path_s: f64,
 }

@@ -58,7 +58,7 @@ unsafe impl ZeroCopySend for TelemetryPayload {
 // The layout docs/ipc.md documents (the struct is `#[repr(C)]` without implicit padding).
 const _: () = {
     use std::mem::{align_of, offset_of, size_of};
-    assert!(size_of::<TelemetrySample>() == 344 && align_of::<TelemetrySample>() == 8);
+    assert!(size_of::<TelemetrySample>() == 368 && align_of::<TelemetrySample>() == 8);
     assert!(offset_of!(TelemetrySample, tick) == 8);
     assert!(offset_of!(TelemetrySample, psi_set_rad) == 40);
     assert!(offset_of!(TelemetrySample, deadline_misses) == 264);

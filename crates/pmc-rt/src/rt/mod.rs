@@ -8,6 +8,7 @@
 //! reads the time; `os` holds the system calls (`unsafe`, with `handoff` the only such code).
 
 mod clock;
+mod control;
 mod cycle;
 mod deadline;
 mod handoff;
@@ -22,6 +23,9 @@ mod telemetry;
 mod testkit;
 
 pub use clock::{Clock, ManualClock, MonotonicClock};
+pub use control::{
+    ControlCommand, ControlOutcome, ControlReceiver, ControlSender, OVERRIDE_MIN, control_mailbox,
+};
 pub use cycle::{
     CycleConfig, CycleCounters, CycleInput, CycleState, DISABLE_TIMEOUT_MS, DriveId,
     ENABLE_TIMEOUT_MS, FLAG_DONE, FLAG_ENABLING, FLAG_FAULT, FLAG_OPERATION_ENABLED,

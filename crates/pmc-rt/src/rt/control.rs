@@ -1,0 +1,287 @@
+//! The operator's commands to the RT thread (stop on the path, resume, stop at the cycle's end,
+//! speed override): one word each way, lock-free and allocation-free on the RT side.
+//!
+//! ```text
+//!  non-RT  --- command (AtomicU64: seq 24 | code 8 | K as f32 32, Release) -->  RT
+//!  sender  <-- outcome (AtomicU64: seq 24 | outcome 8, Release) -------------   RT
+//! ```
+//!
+//! A command is one word, so the RT thread never reads half of one. The sender numbers its
+//! commands; the RT thread acts on a sequence number it has not seen yet (at most one per tick)
+//! and writes the outcome under the same number. A command sent before the RT thread took the
+//! previous one replaces it (the latest operator's word counts); its sender sees the replaced
+//! number's outcome never appear, and `ControlSender::outcome` tells which number was decided.
+
+use core::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
+
+/// Smallest speed override: 1 %. Below it the cell is better stopped (`stop`).
+pub const OVERRIDE_MIN: f64 = 0.01;
+
+/// What the operator asks of the running cell.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ControlCommand {
+    /// A controlled stop along the path (IEC 60204-1 category 2): decelerate to rest on the
+    /// path, then hold there, power kept.
+    Stop,
+    /// Accelerate along the path back to the schedule (at the current override).
+    Resume,
+    /// Run to the end of the current cycle, then hold at the table's start.
+    StopAtCycleEnd,
+    /// Speed override `K`, `OVERRIDE_MIN <= K <= 1`: table time runs at `K` times real time.
+    Override(f64),
+}
+
+impl ControlCommand {
+    /// The byte that codes the command's kind on the wire and in the mailbox.
+    pub const fn code(&self) -> u8 {
+        match self {
+            Self::Stop => 1,
+            Self::Resume => 2,
+            Self::StopAtCycleEnd => 3,
+            Self::Override(_) => 4,
+        }
+    }
+
+    /// The command of `code` with override `k` (ignored for the others); `None` for no code.
+    pub fn from_code(code: u8, k: f64) -> Option<Self> {
+        Some(match code {
+            1 => Self::Stop,
+            2 => Self::Resume,
+            3 => Self::StopAtCycleEnd,
+            4 => Self::Override(k),
+            _ => return None,
+        })
+    }
+
+    /// The name used by `pmc ctl`.
+    pub const fn name(&self) -> &'static str {
+        match self {
+            Self::Stop => "stop",
+            Self::Resume => "resume",
+            Self::StopAtCycleEnd => "stop-at-cycle-end",
+            Self::Override(_) => "override",
+        }
+    }
+}
+
+/// How the RT thread decided on a command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ControlOutcome {
+    /// Taken: the loop acts on it from this tick.
+    Accepted,
+    /// The running table has no path data (a v1 table): it cannot be re-timed, so neither an
+    /// override nor a stop on the path is possible. Re-plan it (`pmc plan` writes v2).
+    NoPathData,
+    /// No table is running: nothing to stop, resume or slow down.
+    NotRunning,
+    /// The override is outside `[OVERRIDE_MIN, 1]` or not finite.
+    OverrideOutOfRange,
+    /// The drives are being quick-stopped or disabled: the cell takes no commands.
+    Stopping,
+    /// Resume while the cell is not stopped (nothing to resume).
+    NotStopped,
+}
+
+impl ControlOutcome {
+    /// Every outcome, in code order.
+    pub const ALL: [Self; 6] = [
+        Self::Accepted,
+        Self::NoPathData,
+        Self::NotRunning,
+        Self::OverrideOutOfRange,
+        Self::Stopping,
+        Self::NotStopped,
+    ];
+
+    /// The byte that codes it.
+    pub const fn code(self) -> u8 {
+        match self {
+            Self::Accepted => 1,
+            Self::NoPathData => 2,
+            Self::NotRunning => 3,
+            Self::OverrideOutOfRange => 4,
+            Self::Stopping => 5,
+            Self::NotStopped => 6,
+        }
+    }
+
+    /// The outcome of `code`.
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|o| o.code() == code)
+    }
+
+    /// What an operator reads.
+    pub const fn text(self) -> &'static str {
+        match self {
+            Self::Accepted => "accepted",
+            Self::NoPathData => {
+                "refused: the running table has no path data (format v1); re-plan it with pmc plan"
+            }
+            Self::NotRunning => "refused: no table is running",
+            Self::OverrideOutOfRange => "refused: the override must be within [0.01, 1]",
+            Self::Stopping => "refused: the drives are being stopped",
+            Self::NotStopped => "refused: the cell is not stopped, nothing to resume",
+        }
+    }
+}
+
+impl core::fmt::Display for ControlOutcome {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.text())
+    }
+}
+
+const SEQ_MASK: u64 = 0xFF_FFFF;
+
+struct Shared {
+    command: AtomicU64,
+    outcome: AtomicU64,
+}
+
+/// The non-RT side: sends commands, reads their outcomes.
+pub struct ControlSender {
+    shared: Arc<Shared>,
+    next_seq: u32,
+}
+
+/// The RT side: takes at most one new command per call, reports its outcome.
+pub struct ControlReceiver {
+    shared: Arc<Shared>,
+    seen_seq: u32,
+}
+
+impl core::fmt::Debug for ControlReceiver {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("ControlReceiver")
+            .field("seen_seq", &self.seen_seq)
+            .finish()
+    }
+}
+
+/// A connected pair (allocates: call before the RT thread starts).
+pub fn control_mailbox() -> (ControlSender, ControlReceiver) {
+    let shared = Arc::new(Shared {
+        command: AtomicU64::new(0),
+        outcome: AtomicU64::new(0),
+    });
+    (
+        ControlSender {
+            shared: Arc::clone(&shared),
+            next_seq: 1,
+        },
+        ControlReceiver {
+            shared,
+            seen_seq: 0,
+        },
+    )
+}
+
+impl ControlSender {
+    /// Posts `cmd`; returns its sequence number (1 to 2^24 - 1, wrapping, never 0).
+    pub fn send(&mut self, cmd: ControlCommand) -> u32 {
+        let seq = self.next_seq;
+        self.next_seq = if u64::from(seq) >= SEQ_MASK {
+            1
+        } else {
+            seq + 1
+        };
+        let k = match cmd {
+            ControlCommand::Override(k) => k as f32,
+            _ => 0.0,
+        };
+        let word = (u64::from(seq) << 40) | (u64::from(cmd.code()) << 32) | u64::from(k.to_bits());
+        self.shared.command.store(word, Ordering::Release);
+        seq
+    }
+
+    /// The outcome of command `seq`, once the RT thread decided on it (`None` before, or if a
+    /// later command replaced it before the RT thread took it).
+    pub fn outcome(&self, seq: u32) -> Option<ControlOutcome> {
+        let word = self.shared.outcome.load(Ordering::Acquire);
+        if (word >> 8) & SEQ_MASK != u64::from(seq) {
+            return None;
+        }
+        ControlOutcome::from_code((word & 0xFF) as u8)
+    }
+}
+
+impl ControlReceiver {
+    /// A receiver no sender can reach (for a loop that takes no commands).
+    pub fn detached() -> Self {
+        control_mailbox().1
+    }
+
+    /// The newest command, if it was not taken before. One atomic load; no allocation.
+    pub fn poll(&mut self) -> Option<(u32, ControlCommand)> {
+        let word = self.shared.command.load(Ordering::Acquire);
+        let seq = (word >> 40) as u32;
+        if seq == 0 || seq == self.seen_seq {
+            return None;
+        }
+        self.seen_seq = seq;
+        let code = ((word >> 32) & 0xFF) as u8;
+        let k = f64::from(f32::from_bits(word as u32));
+        match ControlCommand::from_code(code, k) {
+            Some(cmd) => Some((seq, cmd)),
+            None => {
+                // No sender writes an unknown code; were one there, refuse it visibly.
+                self.report(seq, ControlOutcome::OverrideOutOfRange);
+                None
+            }
+        }
+    }
+
+    /// Reports the outcome of command `seq`. One atomic store.
+    pub fn report(&self, seq: u32, outcome: ControlOutcome) {
+        let word = ((u64::from(seq) & SEQ_MASK) << 8) | u64::from(outcome.code());
+        self.shared.outcome.store(word, Ordering::Release);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_command_is_taken_once_and_its_outcome_reaches_the_sender() {
+        let (mut tx, mut rx) = control_mailbox();
+        assert_eq!(rx.poll(), None);
+        let seq = tx.send(ControlCommand::Override(0.5));
+        assert_eq!(tx.outcome(seq), None);
+        assert_eq!(rx.poll(), Some((seq, ControlCommand::Override(0.5))));
+        assert_eq!(rx.poll(), None, "taken once");
+        rx.report(seq, ControlOutcome::Accepted);
+        assert_eq!(tx.outcome(seq), Some(ControlOutcome::Accepted));
+        let next = tx.send(ControlCommand::Stop);
+        assert_ne!(next, seq);
+        assert_eq!(tx.outcome(next), None, "the old outcome is not the new one's");
+    }
+
+    #[test]
+    fn the_latest_command_replaces_one_not_yet_taken() {
+        let (mut tx, mut rx) = control_mailbox();
+        let first = tx.send(ControlCommand::Stop);
+        let second = tx.send(ControlCommand::Resume);
+        assert_eq!(rx.poll(), Some((second, ControlCommand::Resume)));
+        rx.report(second, ControlOutcome::NotStopped);
+        assert_eq!(tx.outcome(first), None);
+        assert_eq!(tx.outcome(second), Some(ControlOutcome::NotStopped));
+    }
+
+    #[test]
+    fn codes_round_trip() {
+        for c in [
+            ControlCommand::Stop,
+            ControlCommand::Resume,
+            ControlCommand::StopAtCycleEnd,
+            ControlCommand::Override(0.25),
+        ] {
+            assert_eq!(ControlCommand::from_code(c.code(), 0.25), Some(c));
+        }
+        assert_eq!(ControlCommand::from_code(0, 1.0), None);
+        for o in ControlOutcome::ALL {
+            assert_eq!(ControlOutcome::from_code(o.code()), Some(o));
+        }
+    }
+}
