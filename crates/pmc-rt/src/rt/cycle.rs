@@ -18,6 +18,7 @@ use crate::can::{
 };
 use crate::config::{CELL_DRIVES, CellConfig};
 use crate::ipc::{TELEMETRY_SCHEMA_VERSION, TelemetrySample};
+use crate::rt::control::ControlReceiver;
 use crate::table::{LookupTable, Setpoint};
 use pmc_proto::MOTOR_NAMES;
 
@@ -420,6 +421,7 @@ struct Active {
 pub struct CycleState {
     cfg: CycleConfig,
     tables: TableReceiver,
+    control: ControlReceiver,
     active: Option<Active>,
     drives: [Drive; CELL_DRIVES],
     phase: Phase,
@@ -462,6 +464,12 @@ impl CycleState {
         Ok(())
     }
 
+    /// Connects the operator's commands (`pmc ctl`, through the control service): the loop
+    /// takes at most one per tick. Without it the loop takes none. Call before the first tick.
+    pub fn set_control(&mut self, control: ControlReceiver) {
+        self.control = control;
+    }
+
     /// The state before the first tick: phase Enabling, no table, every target at
     /// `seed_counts` (the positions read at start-up), heartbeats counted from `now_ns`.
     pub fn new(
@@ -499,6 +507,7 @@ impl CycleState {
         let mut state = Self {
             cfg,
             tables,
+            control: ControlReceiver::detached(),
             active: None,
             drives,
             phase: Phase::Enabling,
