@@ -187,6 +187,8 @@ struct Seen {
 struct Reference {
     stop: Arc<AtomicBool>,
     count: Arc<std::sync::atomic::AtomicU64>,
+    /// The table id of the newest sample.
+    table: Arc<std::sync::atomic::AtomicU64>,
     thread: Option<thread::JoinHandle<(Vec<Seen>, u64)>>,
 }
 
@@ -196,6 +198,8 @@ impl Reference {
         let flag = Arc::clone(&stop);
         let count = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let counter = Arc::clone(&count);
+        let table = Arc::new(std::sync::atomic::AtomicU64::new(u64::MAX));
+        let running = Arc::clone(&table);
         let (opened_tx, opened) = std::sync::mpsc::channel();
         let thread = thread::spawn(move || {
             let mut sub = TelemetrySubscriber::open(IFACE).expect("subscribe");
@@ -211,6 +215,7 @@ impl Reference {
                         deadline_misses: s.deadline_misses,
                     });
                     counter.fetch_add(1, Ordering::Relaxed);
+                    running.store(s.table_id, Ordering::Relaxed);
                 }
                 thread::sleep(Duration::from_millis(1));
             }
@@ -223,6 +228,7 @@ impl Reference {
         Self {
             stop,
             count,
+            table,
             thread: Some(thread),
         }
     }
@@ -230,6 +236,19 @@ impl Reference {
     /// Samples seen so far.
     fn count(&self) -> u64 {
         self.count.load(Ordering::Relaxed)
+    }
+
+    /// Waits until a sample shows `table_id` running, at most `limit`: an accepted table
+    /// switches in at the running table's next cycle boundary, after the reply.
+    fn wait_for_table(&self, table_id: u64, limit: Duration) -> bool {
+        let start = Instant::now();
+        while self.table.load(Ordering::Relaxed) != table_id {
+            if start.elapsed() > limit {
+                return false;
+            }
+            thread::sleep(Duration::from_millis(10));
+        }
+        true
     }
 
     fn finish(mut self) -> (Vec<Seen>, u64) {
@@ -508,6 +527,9 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
     eprintln!("--- the publish after the kills ({status})\n{last}");
     assert!(status.success(), "{last}");
     assert!(last.contains("accepted by the executor"), "{last}");
+    // Accepted is not yet running: the switch waits for the running table's cycle boundary.
+    // A fresh-clone CI run stopped the reference 0 ms after the reply, before the switch.
+    let switched_in = reference.wait_for_table(last_id, Duration::from_secs(10));
     // The dead planners' nodes and shared memory are gone: what is left is what was there
     // after the uncut publish, the executor's (the last publish removed its own on exit).
     // The executor removes its side of a gone planner's connections at its next poll: allow
@@ -731,6 +753,7 @@ fn a_planner_killed_anywhere_in_a_publish_changes_nothing_and_the_next_publish_i
         seen.windows(2)
             .all(|w| { w[1].table_id != w[0].table_id || w[1].table_cycle >= w[0].table_cycle })
     );
+    assert!(switched_in, "the last table never ran in 10 s");
     assert_eq!(
         seen.last().unwrap().table_id,
         last_id,
