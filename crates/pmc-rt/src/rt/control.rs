@@ -81,17 +81,21 @@ pub enum ControlOutcome {
     Stopping,
     /// Resume while the cell is not stopped (nothing to resume).
     NotStopped,
+    /// Stop at the cycle's end, but the running table is not at rest at its start: holding
+    /// there would jump the speed. Stop on the path instead (`pmc ctl stop`).
+    NoRestAtCycleEnd,
 }
 
 impl ControlOutcome {
     /// Every outcome, in code order.
-    pub const ALL: [Self; 6] = [
+    pub const ALL: [Self; 7] = [
         Self::Accepted,
         Self::NoPathData,
         Self::NotRunning,
         Self::OverrideOutOfRange,
         Self::Stopping,
         Self::NotStopped,
+        Self::NoRestAtCycleEnd,
     ];
 
     /// The byte that codes it.
@@ -103,6 +107,7 @@ impl ControlOutcome {
             Self::OverrideOutOfRange => 4,
             Self::Stopping => 5,
             Self::NotStopped => 6,
+            Self::NoRestAtCycleEnd => 7,
         }
     }
 
@@ -122,6 +127,9 @@ impl ControlOutcome {
             Self::OverrideOutOfRange => "refused: the override must be within [0.01, 1]",
             Self::Stopping => "refused: the drives are being stopped",
             Self::NotStopped => "refused: the cell is not stopped, nothing to resume",
+            Self::NoRestAtCycleEnd => {
+                "refused: the table is not at rest at its cycle's end; stop on the path instead"
+            }
         }
     }
 }
