@@ -12,13 +12,16 @@
 //!   magnitude is at an end or at the vertex, computed exactly.
 //! - `tau_ff` is linear between samples, so the samples decide.
 //!
+//! A cycle's last sample pairs with its first (the executor wraps); a motion's last sample
+//! pairs with nothing (the executor holds it), so it is checked on its own value only.
+//!
 //! The CRC and the format (motor count included) are [`crate::decode`]'s; that the table's four
 //! motors are the cell's four drives is fixed at compile time (`TABLE_MOTORS == CELL_DRIVES`).
 
 use core::fmt;
 
 use pmc_config::{CELL_DRIVES, CellConfig};
-use pmc_proto::table::{MotorLabel, TABLE_MOTORS, TableRecord};
+use pmc_proto::table::{MotorLabel, TABLE_MOTORS, TableKind, TableRecord};
 
 use crate::LookupTable;
 
@@ -42,8 +45,8 @@ pub enum TableCellError {
         /// Hash of the executor's model.
         executor: u64,
     },
-    /// Between samples `sample` and `sample + 1` (the last pairs with 0) the motor angle may
-    /// pass a position limit.
+    /// Between samples `sample` and `sample + 1` (a cycle's last pairs with 0) the motor angle
+    /// may pass a position limit.
     Position {
         /// Index of the sample.
         sample: usize,
@@ -174,31 +177,38 @@ pub fn validate_for_cell(
         });
     }
     let h = table.header().sample_period_s;
-    let records = table.records();
-    check_positions(records, h, cell)?;
-    check_speeds(records, h, cell)?;
+    let (records, kind) = (table.records(), table.kind());
+    check_positions(records, kind, h, cell)?;
+    check_speeds(records, kind, h, cell)?;
     check_torques(records, cell)
 }
 
-/// The intervals of the periodic table: `(k, sample k, sample k + 1)`, the last sample paired
-/// with the first.
-fn intervals(records: &[TableRecord]) -> impl Iterator<Item = (usize, &TableRecord, &TableRecord)> {
+/// The intervals the executor interpolates on: `(k, sample k, sample k + 1)`. A cycle's last
+/// sample is paired with the first; a motion's with nothing (`None`): the executor holds it.
+fn intervals(
+    records: &[TableRecord],
+    kind: TableKind,
+) -> impl Iterator<Item = (usize, &TableRecord, Option<&TableRecord>)> {
     let n = records.len();
-    records
-        .iter()
-        .enumerate()
-        .map(move |(k, r0)| (k, r0, &records[(k + 1) % n]))
+    records.iter().enumerate().map(move |(k, r0)| {
+        let next = match kind {
+            TableKind::Cycle => records.get((k + 1) % n),
+            TableKind::Motion => records.get(k + 1),
+        };
+        (k, r0, next)
+    })
 }
 
 fn check_positions(
     records: &[TableRecord],
+    kind: TableKind,
     h: f64,
     cell: &CellConfig,
 ) -> Result<(), TableCellError> {
-    for (k, r0, r1) in intervals(records) {
+    for (k, r0, r1) in intervals(records, kind) {
         for (j, drive) in cell.drives.iter().enumerate() {
             let [lo, hi] = drive.position_limit_rad;
-            let (p0, p1) = (r0.psi[j], r1.psi[j]);
+            let p0 = r0.psi[j];
             let reject = |value_rad, limit_rad, side, margin_rad| TableCellError::Position {
                 sample: k,
                 motor: j,
@@ -214,6 +224,10 @@ fn check_positions(
             if p0 > hi {
                 return Err(reject(p0, hi, LimitSide::Max, 0.0));
             }
+            let Some(r1) = r1 else {
+                continue;
+            };
+            let p1 = r1.psi[j];
             let margin = 4.0 / 27.0 * h * (r0.psi_dot[j].abs() + r1.psi_dot[j].abs());
             let low = p0.min(p1) - margin;
             let high = p0.max(p1) + margin;
@@ -250,11 +264,16 @@ fn peak_speed(p0: f64, p1: f64, m0: f64, m1: f64, h: f64) -> (f64, bool) {
     (ends, false)
 }
 
-fn check_speeds(records: &[TableRecord], h: f64, cell: &CellConfig) -> Result<(), TableCellError> {
-    for (k, r0, r1) in intervals(records) {
+fn check_speeds(
+    records: &[TableRecord],
+    kind: TableKind,
+    h: f64,
+    cell: &CellConfig,
+) -> Result<(), TableCellError> {
+    for (k, r0, r1) in intervals(records, kind) {
         for (j, drive) in cell.drives.iter().enumerate() {
             let limit = drive.speed_limit_rad_s;
-            let (m0, m1) = (r0.psi_dot[j], r1.psi_dot[j]);
+            let m0 = r0.psi_dot[j];
             let reject = |value_rad_s, between_samples| TableCellError::Speed {
                 sample: k,
                 motor: j,
@@ -266,7 +285,10 @@ fn check_speeds(records: &[TableRecord], h: f64, cell: &CellConfig) -> Result<()
             if m0.abs() > limit {
                 return Err(reject(m0.abs(), false));
             }
-            let (peak, inside) = peak_speed(r0.psi[j], r1.psi[j], m0, m1, h);
+            let Some(r1) = r1 else {
+                continue;
+            };
+            let (peak, inside) = peak_speed(r0.psi[j], r1.psi[j], m0, r1.psi_dot[j], h);
             if inside && peak > limit {
                 return Err(reject(peak, true));
             }
@@ -298,7 +320,7 @@ mod tests {
     use std::path::Path;
 
     use super::*;
-    use pmc_proto::table::{TableHeader, TableMethod};
+    use pmc_proto::table::{TableHeader, TableKind, TableMethod};
 
     const HASH: u64 = 0x0123_4567_89ab_cdef;
 
@@ -504,5 +526,77 @@ mod tests {
         let at_vertex = t.setpoint_at(0.25).psi_dot[1];
         assert!((at_vertex - value_rad_s).abs() < 1e-9, "{at_vertex}");
         assert!(e.to_string().contains("before the next sample"), "{e}");
+    }
+
+    /// A motion of `n` samples over 1 s from rest at `from` to rest at `to` (every motor),
+    /// `psi = from + (to - from) (3u^2 - 2u^3)`, no torque.
+    fn motion(n: usize, from: f64, to: f64) -> LookupTable {
+        let h = 1.0 / (n - 1) as f64;
+        let (mut records, mut path) = (Vec::new(), Vec::new());
+        for k in 0..n {
+            let u = k as f64 * h;
+            let s = u * u * (3.0 - 2.0 * u);
+            let s_dot = 6.0 * u * (1.0 - u);
+            records.push(TableRecord {
+                t_s: u,
+                psi: [from + (to - from) * s; 4],
+                psi_dot: [(to - from) * s_dot; 4],
+                tau_ff: [0.0; 4],
+            });
+            path.push(pmc_proto::table::PathRecord {
+                s,
+                s_dot,
+                dpsi_ds: [to - from; 4],
+                ..Default::default()
+            });
+        }
+        let header = TableHeader {
+            method: TableMethod::None,
+            model_hash: HASH,
+            frequency_hz: 1.0,
+            cycle_time_s: 1.0,
+            sample_period_s: h,
+            table_id: 3,
+        };
+        LookupTable::with_path(header, TableKind::Motion, records, path).unwrap()
+    }
+
+    #[test]
+    fn a_motion_is_not_checked_across_a_wrap_it_never_makes() {
+        let mut cell = cell();
+        for d in &mut cell.drives {
+            d.position_limit_rad = [-10.0, 100.0];
+            d.speed_limit_rad_s = 200.0;
+        }
+        // 0 to 90 rad in 1 s, peak speed 135 rad/s; on 11 samples a jump back from 90 to 0
+        // within h = 0.1 s would peak at 1.5 x 900 rad/s: a cycle check would refuse it.
+        let t = motion(11, 0.0, 90.0);
+        assert_eq!(validate_for_cell(&t, &cell, HASH), Ok(()));
+        // The way to the last sample is checked as any interval (the conservative Hermite
+        // margin reaches past 100 rad already on the way there).
+        let e = validate_for_cell(&motion(11, 0.0, 101.0), &cell, HASH).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                TableCellError::Position {
+                    motor: 0,
+                    side: LimitSide::Max,
+                    limit_rad: 100.0,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        // Between samples, as for a cycle: the speed peak and the Hermite margin.
+        cell.drives[0].speed_limit_rad_s = 130.0;
+        let e = validate_for_cell(&motion(11, 0.0, 90.0), &cell, HASH).unwrap_err();
+        assert!(matches!(e, TableCellError::Speed { motor: 0, .. }), "{e}");
+        cell.drives[0].speed_limit_rad_s = 200.0;
+        cell.drives[0].position_limit_rad = [-1.0, 90.0];
+        let e = validate_for_cell(&motion(3, 0.0, 89.9), &cell, HASH).unwrap_err();
+        assert!(
+            matches!(e, TableCellError::Position { motor: 0, margin_rad, .. } if margin_rad > 0.0),
+            "{e}"
+        );
     }
 }

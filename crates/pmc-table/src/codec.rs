@@ -2,54 +2,83 @@
 //! allocation-free layout (`pmc_proto::table`), which this module only collects into memory.
 
 use pmc_proto::table::{
-    TableDecodeError, TableView, encoded_table_len, header_bytes, record_bytes,
+    TABLE_HEADER_LEN, TableDecodeError, TableView, encoded_table_len, encoded_table_len_v2,
+    header_bytes, header_bytes_v2, record_bytes, record_bytes_v2,
 };
 
 use crate::lookup::LookupTable;
 
-/// The bytes of `table`, `encoded_table_len(table.sample_count())` of them.
+/// The bytes of `table`, [`LookupTable::encoded_len`] of them: format v1 for a table without
+/// path data, v2 for one with.
 pub fn encode(table: &LookupTable) -> Vec<u8> {
-    let mut out = Vec::with_capacity(encoded_table_len(table.sample_count()));
-    out.extend_from_slice(&header_bytes(table.header(), table.sample_count()));
-    for r in table.records() {
-        out.extend_from_slice(&record_bytes(r));
-    }
+    let mut out = Vec::with_capacity(table.encoded_len());
+    out.extend_from_slice(&header_of(table));
+    for_each_record(table, |bytes| out.extend_from_slice(bytes));
     let crc = crc32fast::hash(&out);
     out.extend_from_slice(&crc.to_le_bytes());
     out
 }
 
-/// The table in `bytes`: [`TableView::parse`] checks everything docs/table-format.md requires
-/// (framing, CRC, codes, every rule of [`LookupTable::new`]), then the records are collected.
-/// Never panics, whatever the bytes; allocates only after every check passed, so at most as much
-/// as the input's size.
+/// The header bytes of `table`, v1 or v2.
+fn header_of(table: &LookupTable) -> [u8; TABLE_HEADER_LEN] {
+    let (header, n) = (table.header(), table.sample_count());
+    match table.path() {
+        None => header_bytes(header, n),
+        Some(_) => header_bytes_v2(header, table.kind(), n),
+    }
+}
+
+/// Hands `sink` every record of `table` as [`encode`] lays them out, v1 or v2.
+fn for_each_record(table: &LookupTable, mut sink: impl FnMut(&[u8])) {
+    match table.path() {
+        None => table.records().iter().for_each(|r| sink(&record_bytes(r))),
+        Some(path) => {
+            for (r, p) in table.records().iter().zip(path) {
+                sink(&record_bytes_v2(r, p));
+            }
+        }
+    }
+}
+
+/// The table in `bytes`, v1 or v2: [`TableView::parse`] checks everything docs/table-format.md
+/// requires (framing, CRC, codes, every rule of [`LookupTable::new`] or
+/// [`LookupTable::with_path`]), then the records are collected. Never panics, whatever the
+/// bytes; allocates only after every check passed, so at most as much as the input's size.
 pub fn decode(bytes: &[u8]) -> Result<LookupTable, TableDecodeError> {
     let view = TableView::parse(bytes)?;
     Ok(LookupTable::checked(
         *view.header(),
+        view.kind(),
         view.records().collect(),
+        view.path_records().collect(),
     ))
 }
 
 impl LookupTable {
+    /// Bytes of this table's encoding: `encoded_table_len(N)` for v1,
+    /// `encoded_table_len_v2(N)` for v2.
+    pub fn encoded_len(&self) -> usize {
+        match self.path() {
+            None => encoded_table_len(self.sample_count()),
+            Some(_) => encoded_table_len_v2(self.sample_count()),
+        }
+    }
+
     /// The CRC-32 that [`encode`] appends to this table (what `pmc table inspect` shows).
     pub fn crc(&self) -> u32 {
         let mut hasher = crc32fast::Hasher::new();
-        hasher.update(&header_bytes(self.header(), self.sample_count()));
-        for r in self.records() {
-            hasher.update(&record_bytes(r));
-        }
+        hasher.update(&header_of(self));
+        for_each_record(self, |bytes| hasher.update(bytes));
         hasher.finalize()
     }
 
     /// A table id from the content and the time of creation: the seconds since the Unix epoch
-    /// in the high 32 bits (modulo 2^32, so it wraps in 2106), the CRC-32 of the records in the
-    /// low 32. The clock is the caller's: this module reads none.
+    /// in the high 32 bits (modulo 2^32, so it wraps in 2106), the CRC-32 of the encoded
+    /// records (v1 or v2, as [`encode`] writes them) in the low 32. The clock is the caller's:
+    /// this module reads none.
     pub fn derive_table_id(&self, created_unix_s: u64) -> u64 {
         let mut hasher = crc32fast::Hasher::new();
-        for r in self.records() {
-            hasher.update(&record_bytes(r));
-        }
+        for_each_record(self, |bytes| hasher.update(bytes));
         (created_unix_s << 32) | u64::from(hasher.finalize())
     }
 }
@@ -59,8 +88,255 @@ mod tests {
     use proptest::prelude::*;
 
     use super::*;
-    use crate::lookup::tests::synthetic;
+    use crate::lookup::tests::{synthetic, synthetic_motion, synthetic_v2};
     use pmc_proto::table::*;
+
+    /// `table` packed by hand, field by field at the offsets of docs/table-format.md, without
+    /// the codec: what a reader in another language would expect.
+    fn packed_by_hand(table: &LookupTable) -> Vec<u8> {
+        let h = table.header();
+        let v2 = table.path().is_some();
+        let mut b = Vec::new();
+        b.extend_from_slice(b"PMCT");
+        b.extend_from_slice(&(if v2 { 2u16 } else { 1u16 }).to_le_bytes());
+        b.extend_from_slice(&64u16.to_le_bytes());
+        b.extend_from_slice(&4u16.to_le_bytes());
+        b.push(h.method.code());
+        b.push(if v2 { table.kind().code() } else { 0 });
+        b.extend_from_slice(&0u32.to_le_bytes());
+        b.extend_from_slice(&h.model_hash.to_le_bytes());
+        for v in [h.frequency_hz, h.cycle_time_s, h.sample_period_s] {
+            b.extend_from_slice(&v.to_le_bytes());
+        }
+        b.extend_from_slice(&(table.sample_count() as u32).to_le_bytes());
+        b.extend_from_slice(&(if v2 { 256u32 } else { 104u32 }).to_le_bytes());
+        b.extend_from_slice(&h.table_id.to_le_bytes());
+        assert_eq!(b.len(), 64);
+        for (k, r) in table.records().iter().enumerate() {
+            let start = b.len();
+            b.extend_from_slice(&r.t_s.to_le_bytes());
+            for j in 0..4 {
+                for v in [r.psi[j], r.psi_dot[j], r.tau_ff[j]] {
+                    b.extend_from_slice(&v.to_le_bytes());
+                }
+            }
+            assert_eq!(b.len() - start, 104);
+            if let Some(path) = table.path() {
+                let p = &path[k];
+                for v in [p.s, p.s_dot, p.s_ddot] {
+                    b.extend_from_slice(&v.to_le_bytes());
+                }
+                for j in 0..4 {
+                    for v in [p.dpsi_ds[j], p.a[j], p.b[j], p.c[j]] {
+                        b.extend_from_slice(&v.to_le_bytes());
+                    }
+                }
+                assert_eq!(b.len() - start, 256);
+            }
+        }
+        let crc = crc32fast::hash(&b);
+        b.extend_from_slice(&crc.to_le_bytes());
+        b
+    }
+
+    #[test]
+    fn encode_writes_exactly_the_documented_bytes_in_both_versions() {
+        for table in [
+            synthetic(3, 0.5),
+            synthetic(20, 1.0),
+            synthetic_v2(3, 0.5),
+            synthetic_motion(3, 0.5),
+            synthetic_motion(17, 2.0),
+        ] {
+            let bytes = encode(&table);
+            assert_eq!(bytes, packed_by_hand(&table), "{:?}", table.kind());
+            assert_eq!(bytes.len(), table.encoded_len());
+            assert_eq!(table.crc(), crc32fast::hash(&bytes[..bytes.len() - 4]));
+        }
+    }
+
+    #[test]
+    fn layout_v2_matches_the_documented_offsets() {
+        let table = synthetic_motion(3, 0.5);
+        let b = encode(&table);
+        assert_eq!(b.len(), 64 + 3 * 256 + 4);
+        assert_eq!(TABLE_RECORD_LEN_V2, 256);
+        assert_eq!(encoded_table_len_v2(3), b.len());
+        let u16_at = |o: usize| u16::from_le_bytes([b[o], b[o + 1]]);
+        let u32_at = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().unwrap());
+        let f64_at = |o: usize| f64::from_le_bytes(b[o..o + 8].try_into().unwrap());
+        assert_eq!(&b[0..4], b"PMCT");
+        assert_eq!(u16_at(4), 2);
+        assert_eq!(u16_at(6), 64);
+        assert_eq!(u16_at(8), 4);
+        assert_eq!(b[10], 0);
+        assert_eq!(b[11], 1, "kind motion");
+        assert_eq!(u32_at(12), 0);
+        assert_eq!(f64_at(32), 0.5);
+        assert_eq!(f64_at(40), 0.25);
+        assert_eq!(u32_at(48), 3);
+        assert_eq!(u32_at(52), 256);
+        let (r, p) = (&table.records()[1], &table.path().unwrap()[1]);
+        let rec = 64 + 256;
+        assert_eq!(f64_at(rec), r.t_s);
+        for j in 0..4 {
+            assert_eq!(f64_at(rec + 8 + 24 * j), r.psi[j]);
+            assert_eq!(f64_at(rec + 16 + 24 * j), r.psi_dot[j]);
+            assert_eq!(f64_at(rec + 24 + 24 * j), r.tau_ff[j]);
+        }
+        assert_eq!(f64_at(rec + 104), p.s);
+        assert_eq!(f64_at(rec + 112), p.s_dot);
+        assert_eq!(f64_at(rec + 120), p.s_ddot);
+        for j in 0..4 {
+            assert_eq!(f64_at(rec + 128 + 32 * j), p.dpsi_ds[j]);
+            assert_eq!(f64_at(rec + 136 + 32 * j), p.a[j]);
+            assert_eq!(f64_at(rec + 144 + 32 * j), p.b[j]);
+            assert_eq!(f64_at(rec + 152 + 32 * j), p.c[j]);
+        }
+        // The last sample of a motion is at T.
+        assert_eq!(f64_at(64 + 2 * 256), 0.5);
+        let cycle = encode(&synthetic_v2(3, 0.5));
+        assert_eq!((u16_at(4), cycle[11]), (2, 0));
+    }
+
+    #[test]
+    fn v1_and_v2_tables_decode_to_what_was_encoded() {
+        for table in [
+            synthetic(7, 0.5),
+            synthetic_v2(7, 0.5),
+            synthetic_motion(7, 0.5),
+        ] {
+            let bytes = encode(&table);
+            let back = decode(&bytes).unwrap();
+            assert_eq!(back, table);
+            assert_eq!(back.format_version(), table.format_version());
+            assert_eq!(back.kind(), table.kind());
+            assert_eq!(encode(&back), bytes);
+            let view = TableView::parse(&bytes).unwrap();
+            assert_eq!(view.version(), table.format_version());
+            assert_eq!(view.kind(), table.kind());
+            assert_eq!(view.sample_count(), 7);
+            assert_eq!(
+                view.path_records().len(),
+                table.path().map_or(0, <[_]>::len)
+            );
+        }
+    }
+
+    #[test]
+    fn every_single_byte_corruption_of_a_v2_table_is_detected() {
+        let bytes = encode(&synthetic_motion(3, 0.5));
+        for i in 0..bytes.len() {
+            for mask in [0x01, 0x10, 0x80, 0xff] {
+                let mut b = bytes.clone();
+                b[i] ^= mask;
+                assert!(decode(&b).is_err(), "byte {i} ^ {mask:#04x} went unnoticed");
+            }
+        }
+        for len in 0..bytes.len() {
+            assert!(decode(&bytes[..len]).is_err(), "length {len}");
+        }
+    }
+
+    #[test]
+    fn v2_header_and_path_errors_are_named() {
+        let good = encode(&synthetic_motion(11, 1.0));
+        let edit = |off: usize, bytes: &[u8]| {
+            let mut b = good.clone();
+            b[off..off + bytes.len()].copy_from_slice(bytes);
+            reseal(&mut b);
+            decode(&b).unwrap_err()
+        };
+        let e = edit(11, &[2]);
+        assert_eq!(e, TableDecodeError::UnknownKind { code: 2 });
+        assert_eq!(
+            e.to_string(),
+            "kind = 2 (offset 11) is not a table kind code (0 cycle, 1 motion)"
+        );
+        assert_eq!(
+            edit(12, &[1, 0, 0, 0]),
+            TableDecodeError::Flags {
+                flags: 1,
+                version: 2
+            }
+        );
+        assert_eq!(
+            edit(52, &104u32.to_le_bytes()),
+            TableDecodeError::RecordLength {
+                found: 104,
+                expected: 256,
+                version: 2
+            }
+        );
+        // A v2 table relabelled v1: too long for its 104-byte records.
+        let mut b = good.clone();
+        b[4] = 1;
+        b[52..56].copy_from_slice(&104u32.to_le_bytes());
+        reseal(&mut b);
+        assert!(matches!(
+            decode(&b),
+            Err(TableDecodeError::LengthMismatch { .. })
+        ));
+        // The motion read as a cycle: 11 samples over 1 s are not 11 periods of 0.1 s.
+        let e = edit(11, &[0]);
+        assert!(matches!(
+            e,
+            TableDecodeError::Invalid(TableValidateError::PeriodMismatch { count: 11, .. })
+        ));
+        // A NaN in motor 2's a at sample 5.
+        let off = TABLE_HEADER_LEN + 5 * TABLE_RECORD_LEN_V2 + 128 + 32 * 2 + 8;
+        let e = edit(off, &f64::NAN.to_le_bytes());
+        assert_eq!(
+            e.to_string(),
+            "sample 5, motor 2 (psi_2L), path field a = NaN is not finite"
+        );
+        let off = TABLE_HEADER_LEN + 4 * TABLE_RECORD_LEN_V2 + 112;
+        let e = edit(off, &f64::INFINITY.to_le_bytes());
+        assert_eq!(
+            e.to_string(),
+            "sample 4, path field s_dot = inf is not finite"
+        );
+        // Not at rest at the start: motor 3's psi_dot at sample 0.
+        let off = TABLE_HEADER_LEN + 16 + 24 * 3;
+        let e = edit(off, &0.5f64.to_le_bytes());
+        assert!(matches!(
+            e,
+            TableDecodeError::Invalid(TableValidateError::NotAtRest {
+                sample: 0,
+                motor: Some(3),
+                field: "psi_dot",
+                value: 0.5
+            })
+        ));
+        // Nor at the end: s_dot of sample 10.
+        let off = TABLE_HEADER_LEN + 10 * TABLE_RECORD_LEN_V2 + 112;
+        let e = edit(off, &0.5f64.to_le_bytes());
+        assert!(matches!(
+            e,
+            TableDecodeError::Invalid(TableValidateError::NotAtRest {
+                sample: 10,
+                motor: None,
+                field: "s_dot",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn the_table_id_of_a_v2_table_covers_its_path_data() {
+        let table = synthetic_v2(8, 0.5);
+        let bytes = encode(&table);
+        let id = table.derive_table_id(7);
+        let records = &bytes[TABLE_HEADER_LEN..bytes.len() - TABLE_CRC_LEN];
+        assert_eq!(id, (7 << 32) | u64::from(crc32fast::hash(records)));
+        let v1 = synthetic(8, 0.5);
+        let v1_bytes = encode(&v1);
+        let v1_records = &v1_bytes[TABLE_HEADER_LEN..v1_bytes.len() - TABLE_CRC_LEN];
+        assert_eq!(
+            v1.derive_table_id(7),
+            (7 << 32) | u64::from(crc32fast::hash(v1_records))
+        );
+    }
 
     /// Rewrites the CRC after a deliberate edit, so the edit reaches the later checks.
     fn reseal(bytes: &mut [u8]) {
@@ -189,14 +465,45 @@ mod tests {
                 e.to_string(),
                 "magic = \"PMCX\" is not \"PMCT\": not a .pmct lookup table"
             );
+            let e = edit(4, &3u16.to_le_bytes(), seal);
+            assert_eq!(e, TableDecodeError::UnsupportedVersion { found: 3 });
+            assert_eq!(
+                e.to_string(),
+                "format version = 3 is not supported: this reader knows versions 1 and 2"
+            );
+            // A v1 file relabelled v2: its records are too short for v2.
             let e = edit(4, &2u16.to_le_bytes(), seal);
-            assert_eq!(e, TableDecodeError::UnsupportedVersion { found: 2 });
+            assert_eq!(
+                e,
+                TableDecodeError::RecordLength {
+                    found: 104,
+                    expected: 256,
+                    version: 2
+                }
+            );
             let e = edit(6, &72u16.to_le_bytes(), seal);
-            assert_eq!(e, TableDecodeError::HeaderLength { found: 72 });
+            assert_eq!(
+                e,
+                TableDecodeError::HeaderLength {
+                    found: 72,
+                    version: 1
+                }
+            );
             let e = edit(8, &3u16.to_le_bytes(), seal);
             assert_eq!(e, TableDecodeError::MotorCount { found: 3 });
             let e = edit(52, &80u32.to_le_bytes(), seal);
-            assert_eq!(e, TableDecodeError::RecordLength { found: 80 });
+            assert_eq!(
+                e,
+                TableDecodeError::RecordLength {
+                    found: 80,
+                    expected: 104,
+                    version: 1
+                }
+            );
+            assert_eq!(
+                e.to_string(),
+                "record length = 80 bytes, but 4 motors make 104-byte records in format version 1"
+            );
         }
         assert!(matches!(
             edit(10, &[9], false),
@@ -212,7 +519,10 @@ mod tests {
         );
         assert_eq!(
             edit(12, &[0, 1, 0, 0], true),
-            TableDecodeError::Flags { flags: 0x100 }
+            TableDecodeError::Flags {
+                flags: 0x100,
+                version: 1
+            }
         );
         let e = edit(24, &2.5f64.to_le_bytes(), true);
         assert!(matches!(
@@ -320,7 +630,95 @@ mod tests {
         }
     }
 
+    prop_compose! {
+        fn any_table_v2()(
+            motion in any::<bool>(),
+            n in 2usize..30,
+            cycle_time_s in 1e-3..1e3f64,
+            method in prop::sample::select(TableMethod::ALL.to_vec()),
+            table_id in any::<u64>(),
+        )(
+            values in prop::collection::vec((motor_vector(), motor_vector(), motor_vector()), n),
+            path in prop::collection::vec(
+                (finite(), finite(), finite(), [motor_vector(), motor_vector(), motor_vector(), motor_vector()]),
+                n,
+            ),
+            motion in Just(motion), n in Just(n), cycle_time_s in Just(cycle_time_s),
+            method in Just(method), table_id in Just(table_id),
+        ) -> LookupTable {
+            let (kind, intervals) = if motion {
+                (TableKind::Motion, n - 1)
+            } else {
+                (TableKind::Cycle, n)
+            };
+            let period = cycle_time_s / intervals as f64;
+            let mut records: Vec<TableRecord> = values
+                .into_iter()
+                .enumerate()
+                .map(|(k, (psi, psi_dot, tau_ff))| TableRecord {
+                    t_s: k as f64 * period, psi, psi_dot, tau_ff,
+                })
+                .collect();
+            let mut path: Vec<PathRecord> = path
+                .into_iter()
+                .map(|(s, s_dot, s_ddot, [dpsi_ds, a, b, c])| PathRecord {
+                    s, s_dot, s_ddot, dpsi_ds, a, b, c,
+                })
+                .collect();
+            if motion {
+                for k in [0, n - 1] {
+                    records[k].psi_dot = [0.0; 4];
+                    path[k].s_dot = 0.0;
+                }
+            }
+            let header = TableHeader {
+                method,
+                model_hash: 0x5eed,
+                frequency_hz: 1.0 / cycle_time_s,
+                cycle_time_s,
+                sample_period_s: period,
+                table_id,
+            };
+            LookupTable::with_path(header, kind, records, path).expect("generated tables are valid")
+        }
+    }
+
     proptest! {
+        #[test]
+        fn encode_decode_round_trips_v2_bit_for_bit(table in any_table_v2()) {
+            let bytes = encode(&table);
+            prop_assert_eq!(bytes.len(), encoded_table_len_v2(table.sample_count()));
+            let back = decode(&bytes).unwrap();
+            prop_assert_eq!(&back, &table);
+            prop_assert_eq!(encode(&back), bytes);
+        }
+
+        #[test]
+        fn reads_of_any_v2_table_are_finite(table in any_table_v2(), t in any::<f64>()) {
+            let sp = table.command_at(t, 0.002);
+            prop_assert!(sp.psi.iter().chain(&sp.psi_dot).chain(&sp.tau_ff).all(|v| v.is_finite()));
+            let p = table.path_terms_at(t).unwrap();
+            let motors = p.a.iter().chain(&p.b).chain(&p.c);
+            prop_assert!(motors.chain([&p.s, &p.s_dot, &p.s_ddot]).all(|v| v.is_finite()));
+        }
+
+        #[test]
+        fn decode_never_panics_on_a_v2_table_with_junk(
+            table in any_table_v2(),
+            edits in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8),
+            seal in any::<bool>(),
+        ) {
+            let mut bytes = encode(&table);
+            for (i, v) in edits {
+                let i = i.index(bytes.len());
+                bytes[i] = v;
+            }
+            if seal {
+                reseal(&mut bytes);
+            }
+            let _ = decode(&bytes);
+        }
+
         #[test]
         fn encode_decode_round_trips_bit_for_bit(table in any_table()) {
             let bytes = encode(&table);

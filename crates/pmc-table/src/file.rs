@@ -6,7 +6,7 @@ use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use pmc_proto::table::{TABLE_MAX_SAMPLES, TableDecodeError, encoded_table_len};
+use pmc_proto::table::{TABLE_MAX_SAMPLES, TableDecodeError, encoded_table_len_v2};
 
 use crate::codec::{decode, encode};
 use crate::lookup::LookupTable;
@@ -54,17 +54,17 @@ pub enum TableWriteError {
     },
 }
 
-/// Reads and validates the table in `path` (everything [`decode`] checks).
+/// Reads and validates the table in `path`, v1 or v2 (everything [`decode`] checks).
 ///
-/// Reads at most one byte more than the largest valid table, so a huge file is refused without
-/// being read whole.
+/// Reads at most one byte more than the largest valid table (a v2 table of
+/// [`TABLE_MAX_SAMPLES`] samples), so a huge file is refused without being read whole.
 pub fn read_file(path: impl AsRef<Path>) -> Result<LookupTable, TableReadError> {
     let path = path.as_ref();
     let io = |source| TableReadError::Io {
         path: path.to_path_buf(),
         source,
     };
-    let limit = encoded_table_len(TABLE_MAX_SAMPLES) as u64 + 1;
+    let limit = encoded_table_len_v2(TABLE_MAX_SAMPLES) as u64 + 1;
     let mut bytes = Vec::new();
     File::open(path)
         .and_then(|f| f.take(limit).read_to_end(&mut bytes))
@@ -75,7 +75,7 @@ pub fn read_file(path: impl AsRef<Path>) -> Result<LookupTable, TableReadError> 
     })
 }
 
-/// Writes `table` to `path` atomically: into a new temporary file beside it, flushed to disk,
+/// Writes `table` to `path` atomically, in the version [`encode`] chooses for it: into a new temporary file beside it, flushed to disk,
 /// renamed over `path`, and the directory flushed, so a reader (or a power cut) sees the old
 /// file or the new one, never part of either.
 pub fn write_file(path: impl AsRef<Path>, table: &LookupTable) -> Result<(), TableWriteError> {

@@ -1,10 +1,12 @@
 //! The `.pmct` lookup table in memory and on disk (docs/table-format.md).
 //!
-//! A [`LookupTable`] is one cycle of a plan sampled uniformly at `T / N`: per sample the motor
-//! angles, speeds and feed-forward torques the executor streams to the drives. The executor reads
-//! it with [`LookupTable::setpoint_at`], which interpolates (cubic Hermite on `psi, psi_dot`,
-//! linear on `tau_ff`) and wraps periodically, so the table's grid need not divide the cycle by
-//! the executor's period.
+//! A [`LookupTable`] is one cycle of a plan sampled uniformly at `T / N`, or a one-shot motion
+//! from rest to rest ([`TableKind`]): per sample the motor angles, speeds and feed-forward
+//! torques the executor streams to the drives, and in format v2 the path data
+//! ([`PathRecord`]) that lets it re-time the table live with the exact feed-forward. The
+//! executor reads it with [`LookupTable::setpoint_at`], which interpolates (cubic Hermite on
+//! `psi, psi_dot`, linear on `tau_ff`) and wraps a cycle periodically (a motion holds its last
+//! sample), so the table's grid need not divide the cycle by the executor's period.
 //!
 //! Data flows plan -> pmc-model's `table_from_plan` -> [`encode`] -> bytes -> [`decode`] ->
 //! [`LookupTable`]. The byte layout, the rules and the interpolation are pmc-proto's `table`
@@ -25,8 +27,10 @@ pub use codec::{decode, encode};
 pub use file::{TableReadError, TableWriteError, read_file, write_file};
 pub use lookup::LookupTable;
 pub use pmc_proto::table::{
-    Setpoint, TABLE_CRC_LEN, TABLE_FORMAT_VERSION, TABLE_HEADER_LEN, TABLE_MAGIC,
-    TABLE_MAX_SAMPLES, TABLE_MOTORS, TABLE_RECORD_LEN, TABLE_VALUE_LIMIT, TableDecodeError,
-    TableHeader, TableMethod, TableRecord, TableValidateError, encoded_table_len,
+    MOTION_REST_TOLERANCE, PathRecord, PathTerms, Setpoint, TABLE_CRC_LEN, TABLE_FORMAT_VERSION,
+    TABLE_FORMAT_VERSION_2, TABLE_HEADER_LEN, TABLE_MAGIC, TABLE_MAX_SAMPLES, TABLE_MOTORS,
+    TABLE_RECORD_LEN, TABLE_RECORD_LEN_V2, TABLE_VALUE_LIMIT, TableDecodeError, TableHeader,
+    TableKind, TableMethod, TableRecord, TableValidateError, encoded_table_len,
+    encoded_table_len_v2,
 };
 pub use summary::{MotorSummary, TableSummary};

@@ -3,7 +3,7 @@
 
 use std::fmt;
 
-use pmc_proto::table::{TABLE_MOTORS, TableMethod, motor_name};
+use pmc_proto::table::{TABLE_MOTORS, TableKind, TableMethod, motor_name};
 
 use crate::lookup::LookupTable;
 
@@ -25,6 +25,12 @@ pub struct MotorSummary {
 pub struct TableSummary {
     /// How the timing was chosen.
     pub method: TableMethod,
+    /// A cycle or a one-shot motion.
+    pub kind: TableKind,
+    /// The format version the table encodes to (1, or 2 with path data).
+    pub format_version: u16,
+    /// Bytes of the encoded table.
+    pub encoded_len: usize,
     /// Cycle frequency (Hz).
     pub frequency_hz: f64,
     /// Cycle time (s).
@@ -63,6 +69,9 @@ impl TableSummary {
         });
         Self {
             method: h.method,
+            kind: table.kind(),
+            format_version: table.format_version(),
+            encoded_len: table.encoded_len(),
             frequency_hz: h.frequency_hz,
             cycle_time_s: h.cycle_time_s,
             sample_period_s: h.sample_period_s,
@@ -85,6 +94,13 @@ impl LookupTable {
 impl fmt::Display for TableSummary {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(f, "method         {}", self.method)?;
+        // Only a motion says so: a cycle's summary reads as it did before format v2.
+        if self.kind == TableKind::Motion {
+            writeln!(
+                f,
+                "kind           motion, played once (cycle time = its duration)"
+            )?;
+        }
         writeln!(f, "frequency      {} Hz", self.frequency_hz)?;
         writeln!(f, "cycle time     {:.9} s", self.cycle_time_s)?;
         writeln!(
@@ -117,7 +133,9 @@ impl fmt::Display for TableSummary {
 
 #[cfg(test)]
 mod tests {
-    use crate::lookup::tests::synthetic;
+    use pmc_proto::table::TableKind;
+
+    use crate::lookup::tests::{synthetic, synthetic_motion, synthetic_v2};
 
     #[test]
     fn summary_gives_the_extremes_and_reads_well() {
@@ -147,5 +165,30 @@ mod tests {
         );
         assert!(text.contains("\npsi_2R "), "{text}");
         assert_eq!(text.lines().count(), 12);
+    }
+
+    #[test]
+    fn summary_gives_kind_version_and_length() {
+        let s = synthetic(40, 0.5).summary();
+        assert_eq!(
+            (s.kind, s.format_version, s.encoded_len),
+            (TableKind::Cycle, 1, 4228)
+        );
+        let s = synthetic_v2(40, 0.5).summary();
+        assert_eq!(
+            (s.kind, s.format_version, s.encoded_len),
+            (TableKind::Cycle, 2, 10308)
+        );
+        // A cycle reads as before; a motion says what it is.
+        assert_eq!(s.to_string().lines().count(), 12);
+        assert!(!s.to_string().contains("kind"));
+        let s = synthetic_motion(41, 2.0).summary();
+        assert_eq!((s.kind, s.format_version), (TableKind::Motion, 2));
+        let text = s.to_string();
+        assert!(
+            text.starts_with("method         none\nkind           motion, played once"),
+            "{text}"
+        );
+        assert_eq!(text.lines().count(), 13);
     }
 }
