@@ -11,6 +11,11 @@
 //! and writes the outcome under the same number. A command sent before the RT thread took the
 //! previous one replaces it (the latest operator's word counts); its sender sees the replaced
 //! number's outcome never appear, and `ControlSender::outcome` tells which number was decided.
+//!
+//! The RT thread takes a command by swapping its word for 0 (`compare_exchange`, no loop), so a
+//! sender that gives up waiting can withdraw a command exactly (`ControlSender::withdraw`): it is
+//! either taken (and decided) or withdrawn (and never acted on), never both. `K` crosses as an
+//! `f32`, rounded to stay within `[OVERRIDE_MIN, 1]` when it was within it as an `f64`.
 
 use core::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
@@ -86,6 +91,16 @@ pub enum ControlOutcome {
     NoRestAtCycleEnd,
 }
 
+impl core::fmt::Display for ControlCommand {
+    /// `stop`, `resume`, `stop-at-cycle-end`, `override 0.5`.
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::Override(k) => write!(f, "override {k}"),
+            other => f.write_str(other.name()),
+        }
+    }
+}
+
 impl ControlOutcome {
     /// Every outcome, in code order.
     pub const ALL: [Self; 7] = [
@@ -142,6 +157,18 @@ impl core::fmt::Display for ControlOutcome {
 
 const SEQ_MASK: u64 = 0xFF_FFFF;
 
+/// `k` as the mailbox's `f32`: the nearest one, moved one step inwards if rounding took an
+/// override within `[OVERRIDE_MIN, 1]` outside it (`0.01` has no `f32` and rounds below it).
+fn override_f32(k: f64) -> f32 {
+    let k32 = k as f32;
+    if (OVERRIDE_MIN..=1.0).contains(&k) && f64::from(k32) < OVERRIDE_MIN {
+        // Positive and finite: the next larger f32 is the next bit pattern.
+        f32::from_bits(k32.to_bits() + 1)
+    } else {
+        k32
+    }
+}
+
 struct Shared {
     command: AtomicU64,
     outcome: AtomicU64,
@@ -151,6 +178,8 @@ struct Shared {
 pub struct ControlSender {
     shared: Arc<Shared>,
     next_seq: u32,
+    /// The last word stored, for [`ControlSender::withdraw`].
+    last_word: u64,
 }
 
 /// The RT side: takes at most one new command per call, reports its outcome.
@@ -177,6 +206,7 @@ pub fn control_mailbox() -> (ControlSender, ControlReceiver) {
         ControlSender {
             shared: Arc::clone(&shared),
             next_seq: 1,
+            last_word: 0,
         },
         ControlReceiver {
             shared,
@@ -195,17 +225,36 @@ impl ControlSender {
             seq + 1
         };
         let k = match cmd {
-            ControlCommand::Override(k) => k as f32,
+            ControlCommand::Override(k) => override_f32(k),
             _ => 0.0,
         };
         let word = (u64::from(seq) << 40) | (u64::from(cmd.code()) << 32) | u64::from(k.to_bits());
+        // SYNC POINT: Release pairs with the Acquire load in `ControlReceiver::poll`.
         self.shared.command.store(word, Ordering::Release);
+        self.last_word = word;
         seq
+    }
+
+    /// Takes back command `seq` if the RT thread has not taken it yet: `true` if withdrawn (it
+    /// will never be acted on), `false` if it was taken (its outcome comes), replaced by a later
+    /// command, or is not the last one sent.
+    pub fn withdraw(&mut self, seq: u32) -> bool {
+        let word = self.last_word;
+        if seq == 0 || (word >> 40) as u32 != seq {
+            return false;
+        }
+        // SYNC POINT: AcqRel on the command word; the receiver's take is a compare_exchange of
+        // the same word, so exactly one of the two succeeds.
+        self.shared
+            .command
+            .compare_exchange(word, 0, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok()
     }
 
     /// The outcome of command `seq`, once the RT thread decided on it (`None` before, or if a
     /// later command replaced it before the RT thread took it).
     pub fn outcome(&self, seq: u32) -> Option<ControlOutcome> {
+        // SYNC POINT: Acquire pairs with the Release store in `ControlReceiver::report`.
         let word = self.shared.outcome.load(Ordering::Acquire);
         if (word >> 8) & SEQ_MASK != u64::from(seq) {
             return None;
@@ -220,11 +269,24 @@ impl ControlReceiver {
         control_mailbox().1
     }
 
-    /// The newest command, if it was not taken before. One atomic load; no allocation.
+    /// The newest command, if it was not taken before. One atomic load when there is none, and
+    /// one `compare_exchange` to take one; no allocation, no loop.
     pub fn poll(&mut self) -> Option<(u32, ControlCommand)> {
+        // SYNC POINT: Acquire pairs with the Release store in `ControlSender::send`.
         let word = self.shared.command.load(Ordering::Acquire);
         let seq = (word >> 40) as u32;
         if seq == 0 || seq == self.seen_seq {
+            return None;
+        }
+        // SYNC POINT: the take; pairs with `ControlSender::withdraw`'s compare_exchange of the
+        // same word (exactly one succeeds). Fails when the sender withdrew or replaced the
+        // command since the load: the replacement is taken at the next call.
+        if self
+            .shared
+            .command
+            .compare_exchange(word, 0, Ordering::AcqRel, Ordering::Relaxed)
+            .is_err()
+        {
             return None;
         }
         self.seen_seq = seq;
@@ -243,6 +305,7 @@ impl ControlReceiver {
     /// Reports the outcome of command `seq`. One atomic store.
     pub fn report(&self, seq: u32, outcome: ControlOutcome) {
         let word = ((u64::from(seq) & SEQ_MASK) << 8) | u64::from(outcome.code());
+        // SYNC POINT: Release pairs with the Acquire load in `ControlSender::outcome`.
         self.shared.outcome.store(word, Ordering::Release);
     }
 }
@@ -263,7 +326,11 @@ mod tests {
         assert_eq!(tx.outcome(seq), Some(ControlOutcome::Accepted));
         let next = tx.send(ControlCommand::Stop);
         assert_ne!(next, seq);
-        assert_eq!(tx.outcome(next), None, "the old outcome is not the new one's");
+        assert_eq!(
+            tx.outcome(next),
+            None,
+            "the old outcome is not the new one's"
+        );
     }
 
     #[test]
@@ -275,6 +342,43 @@ mod tests {
         rx.report(second, ControlOutcome::NotStopped);
         assert_eq!(tx.outcome(first), None);
         assert_eq!(tx.outcome(second), Some(ControlOutcome::NotStopped));
+    }
+
+    #[test]
+    fn a_withdrawn_command_is_never_taken_and_a_taken_one_cannot_be_withdrawn() {
+        let (mut tx, mut rx) = control_mailbox();
+        let first = tx.send(ControlCommand::Resume);
+        assert!(tx.withdraw(first));
+        assert_eq!(rx.poll(), None, "withdrawn before the RT thread took it");
+        assert!(!tx.withdraw(first), "already withdrawn");
+        let second = tx.send(ControlCommand::Stop);
+        assert!(!tx.withdraw(first), "not the last one sent");
+        assert_eq!(rx.poll(), Some((second, ControlCommand::Stop)));
+        assert!(!tx.withdraw(second), "taken");
+        rx.report(second, ControlOutcome::Accepted);
+        assert_eq!(tx.outcome(second), Some(ControlOutcome::Accepted));
+        assert_eq!(rx.poll(), None);
+    }
+
+    #[test]
+    fn an_override_within_the_range_stays_within_it_as_f32() {
+        let (mut tx, mut rx) = control_mailbox();
+        for k in [OVERRIDE_MIN, 0.37, 1.0] {
+            tx.send(ControlCommand::Override(k));
+            let Some((_, ControlCommand::Override(got))) = rx.poll() else {
+                panic!("no override");
+            };
+            assert!((OVERRIDE_MIN..=1.0).contains(&got), "{k} -> {got}");
+            assert!((got - k).abs() <= 1e-7 * k, "{k} -> {got}");
+        }
+        assert_eq!(override_f32(1.5), 1.5);
+        assert!(override_f32(f64::NAN).is_nan());
+        assert_eq!(override_f32(0.005), 0.005);
+        assert_eq!(ControlCommand::Override(0.5).to_string(), "override 0.5");
+        assert_eq!(
+            ControlCommand::StopAtCycleEnd.to_string(),
+            "stop-at-cycle-end"
+        );
     }
 
     #[test]
