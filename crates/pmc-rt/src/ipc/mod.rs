@@ -7,21 +7,37 @@
 //!   [`validate_for_cell`](crate::table::validate_for_cell) and answers one [`TableReply`].
 //! - `pmc/<cell>/telemetry`, publish-subscribe: [`TelemetryPublisher`] sends one
 //!   [`TelemetrySample`] per cycle to any [`TelemetrySubscriber`]s; it never blocks on them.
+//! - `pmc/<cell>/control`, request-response: `pmc ctl`'s [`send_control`] sends one
+//!   [`ControlRequest`] (stop, resume, stop at cycle end, speed override); the executor's
+//!   [`ControlServer`] checks it, relays it to the RT thread's control mailbox and answers one
+//!   [`ControlReply`] with the RT thread's outcome.
 //!
-//! `table.rs` is pure (the payload types; the telemetry sample's layout is pmc-proto's, the
-//! table's checks against the cell pmc-table's); `node.rs`, `reap.rs`, `table_service.rs` and
-//! `telemetry_service.rs` are the edge that touches shared memory.
+//! `table.rs` and `control.rs` are pure (the payload types; the telemetry sample's layout is
+//! pmc-proto's, the table's checks against the cell pmc-table's); `node.rs`, `reap.rs`,
+//! `table_service.rs`, `telemetry_service.rs` and `control_service.rs` are the edge that
+//! touches shared memory.
 
+mod control;
+mod control_service;
 mod node;
 mod reap;
 mod table;
 mod table_service;
 mod telemetry_service;
 
+pub use control::{
+    CONTROL_DECISION_TIMEOUT_MS, CONTROL_IPC_SCHEMA_VERSION, CONTROL_REASON_LEN, ControlAnswer,
+    ControlReply, ControlReplyCode, ControlRequest, path_state_name,
+};
+pub use control_service::{
+    CONTROL_TIMEOUT_MS, ControlEvent, ControlReplyError, ControlSendError, ControlServer,
+    ControlServerOpenError, send_control,
+};
+
 pub use node::{
     CELL_NAME_MAX_LEN, CellNameError, IPC_SERVICE_PREFIX, IpcAccessError, IpcCleanup,
-    NodeOpenError, UserId, cell_name, check_cell_name, ipc_root_dir, table_service_name,
-    telemetry_service_name,
+    NodeOpenError, UserId, cell_name, check_cell_name, control_service_name, ipc_root_dir,
+    table_service_name, telemetry_service_name,
 };
 pub use pmc_proto::telemetry::{TELEMETRY_SCHEMA_VERSION, TelemetrySample};
 pub use table::{

@@ -71,6 +71,12 @@ pub fn telemetry_service_name(cell: &str) -> Result<String, CellNameError> {
     Ok(format!("{IPC_SERVICE_PREFIX}{cell}/telemetry"))
 }
 
+/// `pmc/<cell>/control`: the request-response service of the operator's commands (`pmc ctl`).
+pub fn control_service_name(cell: &str) -> Result<String, CellNameError> {
+    check_cell_name(cell)?;
+    Ok(format!("{IPC_SERVICE_PREFIX}{cell}/control"))
+}
+
 /// What the removal of dead nodes' stale resources at start-up found
 /// (`Node::try_cleanup_dead_nodes`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -329,8 +335,8 @@ pub(crate) fn open_node(
     Ok((node, cleanup))
 }
 
-/// `name` as an iceoryx2 [`ServiceName`]; names come from [`table_service_name`] and
-/// [`telemetry_service_name`], which keep them short and plain.
+/// `name` as an iceoryx2 [`ServiceName`]; names come from [`table_service_name`],
+/// [`telemetry_service_name`] and [`control_service_name`], which keep them short and plain.
 pub(crate) fn service_name(name: &str) -> Option<ServiceName> {
     ServiceName::new(name).ok()
 }
@@ -357,8 +363,14 @@ mod tests {
             let e = table_service_name(bad).unwrap_err();
             assert!(e.to_string().contains("is not valid"), "{bad:?}: {e}");
         }
+        assert_eq!(control_service_name("vcan0").unwrap(), "pmc/vcan0/control");
+        assert!(control_service_name("a/b").is_err());
         assert!(check_cell_name(&"x".repeat(CELL_NAME_MAX_LEN)).is_ok());
-        for name in ["pmc/vcan0/table", "pmc/vcan0/telemetry"] {
+        for name in [
+            "pmc/vcan0/table",
+            "pmc/vcan0/telemetry",
+            "pmc/vcan0/control",
+        ] {
             assert!(service_name(name).is_some());
         }
     }
@@ -418,6 +430,8 @@ mod tests {
             super::super::table_service::EXECUTOR_NODE,
             super::super::telemetry_service::PUBLISHER_NODE,
             super::super::telemetry_service::SUBSCRIBER_NODE,
+            super::super::control_service::CONTROL_SERVER_NODE,
+            super::super::control_service::CTL_NODE,
         ] {
             assert!(NodeName::new(name).is_ok(), "{name}");
         }

@@ -192,12 +192,45 @@ impl fmt::Write for FixedWriter<'_> {
                 }
                 None => {
                     self.truncated = true;
-                    // Stop formatting; `rejected` marks the cut.
+                    // Stop formatting; `write_fixed` marks the cut.
                     return Err(fmt::Error);
                 }
             }
         }
         Ok(())
+    }
+}
+
+/// Formats `text` into `buf` (zeroed first), NUL padded; cut at a character boundary and
+/// ending in `...` when it does not fit. No allocation. `buf` holds at least 3 bytes.
+pub(super) fn write_fixed(buf: &mut [u8], text: &dyn fmt::Display) {
+    use fmt::Write as _;
+    buf.fill(0);
+    let mut w = FixedWriter {
+        buf,
+        len: 0,
+        truncated: false,
+    };
+    let _ = write!(w, "{text}");
+    if w.truncated {
+        // Back off to a character boundary that leaves room for the mark.
+        let mut end = w.len.min(w.buf.len() - 3);
+        while end > 0 && (w.buf[end] & 0xC0) == 0x80 {
+            end -= 1;
+        }
+        w.buf[end..end + 3].copy_from_slice(b"...");
+        w.buf[end + 3..].fill(0);
+    }
+}
+
+/// The text in `buf` up to the first NUL; only its valid UTF-8 prefix if a peer wrote invalid
+/// bytes.
+pub(super) fn fixed_text(buf: &[u8]) -> &str {
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    let bytes = &buf[..end];
+    match std::str::from_utf8(bytes) {
+        Ok(s) => s,
+        Err(e) => std::str::from_utf8(&bytes[..e.valid_up_to()]).unwrap_or(""),
     }
 }
 
@@ -218,27 +251,12 @@ impl TableReply {
     /// The reply rejecting the table for `reason`, its text in [`TableReply::reason`] (cut at a
     /// character boundary, ending in `...`, when longer than [`TABLE_REASON_LEN`] bytes).
     pub fn rejected(request_id: u64, table_id: u64, reason: &TableRejectReason) -> Self {
-        use fmt::Write as _;
         let mut reply = Self {
             accepted: 0,
             reason_code: reason.code() as u16,
             ..Self::accepted(request_id, table_id)
         };
-        let mut w = FixedWriter {
-            buf: &mut reply.reason,
-            len: 0,
-            truncated: false,
-        };
-        let _ = write!(w, "{reason}");
-        if w.truncated {
-            // Back off to a character boundary that leaves room for the mark.
-            let mut end = w.len.min(TABLE_REASON_LEN - 3);
-            while end > 0 && (w.buf[end] & 0xC0) == 0x80 {
-                end -= 1;
-            }
-            w.buf[end..end + 3].copy_from_slice(b"...");
-            w.buf[end + 3..].fill(0);
-        }
+        write_fixed(&mut reply.reason, reason);
         reply
     }
 
@@ -255,16 +273,7 @@ impl TableReply {
     /// The reason text up to the first NUL; only its valid UTF-8 prefix if a peer sent
     /// invalid bytes.
     pub fn reason_text(&self) -> &str {
-        let end = self
-            .reason
-            .iter()
-            .position(|&b| b == 0)
-            .unwrap_or(TABLE_REASON_LEN);
-        let bytes = &self.reason[..end];
-        match std::str::from_utf8(bytes) {
-            Ok(s) => s,
-            Err(e) => std::str::from_utf8(&bytes[..e.valid_up_to()]).unwrap_or(""),
-        }
+        fixed_text(&self.reason)
     }
 }
 

@@ -163,7 +163,7 @@ fn client_hint(e: ClientCreateError) -> &'static str {
 
 /// A request id unique among this host's requests in flight: the process id in the high half,
 /// a per-process serial in the low half.
-fn next_request_id() -> u64 {
+pub(super) fn next_request_id() -> u64 {
     static SERIAL: AtomicU32 = AtomicU32::new(1);
     let serial = SERIAL.fetch_add(1, Ordering::Relaxed);
     (u64::from(std::process::id()) << 32) | u64::from(serial)
