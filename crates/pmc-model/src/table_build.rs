@@ -1,14 +1,17 @@
-//! Tables from plans: one cycle of a [`Plan`] sampled for the executor.
+//! Tables from plans: one cycle of a [`Plan`] sampled for the executor, with the path data of
+//! format v2 (`docs/table-format.md`, "Version 2") so that the executor can re-time it.
 
 use pmc_config::Robot;
 use pmc_proto::MotorVector;
 use pmc_proto::table::{
-    CONSISTENCY_TOLERANCE, MIN_SAMPLES, TABLE_MAX_SAMPLES, TABLE_MOTORS, TableHeader, TableMethod,
-    TableRecord, TableValidateError, motor_name, within,
+    CONSISTENCY_TOLERANCE, MIN_SAMPLES, PathRecord, TABLE_MAX_SAMPLES, TABLE_MOTORS, TableHeader,
+    TableKind, TableMethod, TableRecord, TableValidateError, motor_name, within,
 };
 use pmc_table::LookupTable;
 
-use crate::schedule::{Plan, PlanError, evaluate};
+use crate::schedule::{Plan, PlanError, Sample, evaluate};
+use crate::trajectory::Cycle;
+use crate::{Dynamics, Kinematics};
 
 /// How far the end of a planned cycle may differ from its start in `psi` (rad), `psi_dot` (rad/s)
 /// and `tau_ff` (N m) for [`table_from_plan`] to accept it as periodic. The planner's own
@@ -75,6 +78,12 @@ pub enum TableBuildError {
 /// inverse dynamics exactly as [`evaluate`] does (the records equal its first `N` samples);
 /// the sample at `T` is not stored, since the cycle repeats and it equals the first (checked).
 /// `robot` must be the model the plan was made with; its hash goes into the header.
+///
+/// The table is a format v2 [`TableKind::Cycle`] with a [`PathRecord`] per sample: the
+/// schedule's timing state there (`s` = leg index + `s` within the leg, `s_dot`, `s_ddot`),
+/// `dpsi/ds` and the path dynamics `a, b, c` of the leg's path at that `s`, so that
+/// `a s_ddot + b s_dot^2 + c` is the sample's `tau_ff` and `dpsi_ds s_dot` its `psi_dot` (to
+/// rounding).
 pub fn table_from_plan(
     plan: &Plan,
     robot: &Robot,
@@ -114,6 +123,11 @@ pub fn table_from_plan(
             tau_ff: s.tau,
         })
         .collect();
+    let path = samples
+        .iter()
+        .take(n)
+        .map(|s| path_record(robot, &plan.cycle, s))
+        .collect::<Result<_, _>>()?;
     let header = TableHeader {
         method,
         model_hash: robot.model_hash(),
@@ -123,7 +137,40 @@ pub fn table_from_plan(
         sample_period_s: cycle_time_s / n as f64,
         table_id,
     };
-    Ok(LookupTable::new(header, records)?)
+    Ok(LookupTable::with_path(
+        header,
+        TableKind::Cycle,
+        records,
+        path,
+    )?)
+}
+
+/// The path data of one evaluated sample: its timing state, and at its leg's path point
+/// `dpsi/ds = (dpsi/dx) (dx/ds)` and the path dynamics `a, b, c`. A dwell leg (a path of one
+/// pose) has `dx/ds = 0`, so `dpsi_ds = a = b = 0` and `c` is the static torque there.
+fn path_record(robot: &Robot, cycle: &Cycle, sample: &Sample) -> Result<PathRecord, PlanError> {
+    let state = sample.state;
+    let err = |error| PlanError::Model {
+        leg: state.leg,
+        s: state.s,
+        error,
+    };
+    let p = cycle.legs[state.leg].path.point(state.s);
+    let pd = robot.path_dynamics(&p.x, &p.dx, &p.ddx).map_err(err)?;
+    // The motor speeds of the pose velocity dx/ds: exactly (dpsi/dx) dx/ds.
+    let dpsi_ds = robot
+        .joint_state(&p.x, &p.dx, &[0.0; 4])
+        .map_err(err)?
+        .psi_dot;
+    Ok(PathRecord {
+        s: state.leg as f64 + state.s,
+        s_dot: state.sd,
+        s_ddot: state.sdd,
+        dpsi_ds,
+        a: pd.a,
+        b: pd.b,
+        c: pd.c,
+    })
 }
 
 /// `N = ceil(T / period)`, ignoring an excess of `CONSISTENCY_TOLERANCE` so that rounding in
@@ -176,14 +223,78 @@ mod tests {
     }
 
     fn heuristic_plan(freq_hz: f64) -> (PmcConfig, Plan) {
+        adept_plan(freq_hz, Method::Heuristic)
+    }
+
+    fn adept_plan(freq_hz: f64, method: Method) -> (PmcConfig, Plan) {
         let cfg = config();
         let req = PlanRequest {
             freq_hz,
-            method: Method::Heuristic,
+            method,
             samples: 600,
         };
         let plan = plan_adept(&cfg, req).expect("the Adept cycle plans");
         (cfg, plan)
+    }
+
+    /// The largest `|a s_ddot + b s_dot^2 + c - tau_ff|` over a table's samples relative to its
+    /// peak `|tau_ff|`, and the largest `|dpsi_ds s_dot - psi_dot|` (rad/s).
+    fn path_residuals(table: &LookupTable) -> (f64, f64) {
+        let path = table.path().expect("a planned table has path data");
+        let peak = table
+            .records()
+            .iter()
+            .flat_map(|r| r.tau_ff)
+            .fold(0.0_f64, |m, v| m.max(v.abs()));
+        let (mut tau, mut speed) = (0.0_f64, 0.0_f64);
+        for (r, p) in table.records().iter().zip(path) {
+            for j in 0..TABLE_MOTORS {
+                let model = p.a[j] * p.s_ddot + p.b[j] * p.s_dot * p.s_dot + p.c[j];
+                tau = tau.max((model - r.tau_ff[j]).abs() / peak);
+                speed = speed.max((p.dpsi_ds[j] * p.s_dot - r.psi_dot[j]).abs());
+            }
+        }
+        (tau, speed)
+    }
+
+    #[test]
+    fn the_path_columns_reproduce_the_feed_forward_and_the_speeds() {
+        for method in [Method::Heuristic, Method::Optimal] {
+            let (cfg, plan) = adept_plan(1.0, method);
+            let table = table_from_plan(&plan, &cfg.robot, 0.002, 1).unwrap();
+            assert_eq!(table.format_version(), 2);
+            assert_eq!(table.kind(), TableKind::Cycle);
+            let (tau, speed) = path_residuals(&table);
+            eprintln!(
+                "{}: a s_ddot + b s_dot^2 + c - tau_ff <= {tau:.2e} of the peak torque, \
+                 dpsi_ds s_dot - psi_dot <= {speed:.2e} rad/s",
+                method.name()
+            );
+            assert!(tau <= 1e-9, "{}: torque residual {tau:e}", method.name());
+            assert!(
+                speed <= 1e-9,
+                "{}: speed residual {speed:e} rad/s",
+                method.name()
+            );
+            // s is the leg index plus s within the leg: from 0, rising, below the leg count.
+            let path = table.path().unwrap();
+            let legs = plan.cycle.legs.len() as f64;
+            assert_eq!(path[0].s, 0.0);
+            assert!(path.windows(2).all(|w| w[1].s >= w[0].s));
+            // (At rest between legs s_dot may round to a hair below 0: -2.4e-34 in the heuristic.)
+            assert!(path.iter().all(|p| p.s < legs && p.s_dot > -1e-12));
+            let eval = evaluate(&cfg.robot, &plan.cycle, &plan.schedule, 500).unwrap();
+            for (p, e) in path.iter().zip(&eval.samples) {
+                assert_eq!(
+                    (p.s, p.s_dot, p.s_ddot),
+                    (e.state.leg as f64 + e.state.s, e.state.sd, e.state.sdd)
+                );
+            }
+            // The planned table survives its own encoding.
+            let bytes = pmc_table::encode(&table);
+            assert_eq!(bytes.len(), 64 + 500 * 256 + 4);
+            assert_eq!(pmc_table::decode(&bytes).unwrap(), table);
+        }
     }
 
     #[test]
@@ -302,6 +413,38 @@ mod tests {
             tau < 0.05 * tau_max,
             "tau error {tau:e} N m of {tau_max} N m"
         );
+    }
+
+    #[test]
+    fn the_path_terms_feed_forward_follows_a_finer_evaluation() {
+        // Between samples the executor's re-timed feed-forward a s_ddot + b s_dot^2 + c comes
+        // from interpolated terms; at the table's own timing it is as close to the dynamics
+        // as the interpolated tau_ff is.
+        for (freq_hz, period_s) in [(1.0, 0.002), (3.0, 0.002), (3.0, 0.0005)] {
+            let (cfg, plan) = heuristic_plan(freq_hz);
+            let table = table_from_plan(&plan, &cfg.robot, period_s, 1).unwrap();
+            let n = 4 * table.sample_count();
+            let fine = evaluate(&cfg.robot, &plan.cycle, &plan.schedule, n).unwrap();
+            let (mut e_terms, mut e_linear) = (0.0_f64, 0.0_f64);
+            for s in &fine.samples[..n] {
+                let p = table.path_terms_at(s.t).unwrap();
+                let lin = table.setpoint_at(s.t).tau_ff;
+                for j in 0..TABLE_MOTORS {
+                    let tau = p.a[j] * p.s_ddot + p.b[j] * p.s_dot * p.s_dot + p.c[j];
+                    e_terms = e_terms.max((tau - s.tau[j]).abs());
+                    e_linear = e_linear.max((lin[j] - s.tau[j]).abs());
+                }
+            }
+            eprintln!(
+                "{freq_hz} Hz, {period_s} s: path terms {e_terms:.2e} N m, linear tau_ff \
+                 {e_linear:.2e} N m, peak {:.2} N m",
+                fine.peak.tau_nm
+            );
+            assert!(
+                e_terms <= 1.5 * e_linear + 1e-12,
+                "{e_terms:e} vs {e_linear:e}"
+            );
+        }
     }
 
     #[test]
