@@ -1,7 +1,8 @@
 //! The Peppermill Carrier's planner on its model (pmc-dynamics: kinematics and exact inverse
 //! dynamics, re-exported here): paths and timing laws (`trajectory`), the four schedulers
-//! (`schedule`: none, the paper's heuristic, optimal, smooth) and tables from plans
-//! (`table_build`).
+//! (`schedule`: none, the paper's heuristic, optimal, smooth), tables from plans
+//! (`table_build`) and one-shot transfers between two poses (`transfer`: move to a cycle's
+//! start, park).
 //!
 //! Data flows robot file (pmc-config) -> `model` -> `trajectory` -> `schedule` ->
 //! [`table_from_plan`] -> a pmc-table `LookupTable`; see docs/ARCHITECTURE.md. Pure code: values
@@ -11,6 +12,7 @@
 mod schedule;
 mod table_build;
 mod trajectory;
+mod transfer;
 
 // The configuration as this crate's modules name it (`crate::config::...`).
 use pmc_config as config;
@@ -50,4 +52,9 @@ pub use table_build::{TableBuildError, table_from_plan};
 pub use trajectory::{
     Cycle, LamePath, Leg, Path, PathPoint, Polynomial4567, Reversed, SplinePath, Stationary,
     TimingLaw, WaypointLoadError, adept_cycle, load_waypoint_cycle,
+};
+pub use transfer::{
+    ROUND_TRIP_TOLERANCE_RAD, SAME_POSE_TOLERANCE_RAD, TRANSFER_CHECK_OVERSAMPLING,
+    TRANSFER_GRID_INTERVALS, TRANSFER_SPEED_FRACTION, TRANSFER_TORQUE_FRACTION, Transfer,
+    TransferEnd, TransferError, TransferLimits, TransferRefusal, plan_transfer,
 };

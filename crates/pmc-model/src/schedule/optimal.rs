@@ -221,7 +221,23 @@ pub(crate) fn topp_ra(
     w: &[f64; 4],
     prof: &mut LegProfile,
 ) -> Option<f64> {
+    topp_ra_capped(leg, bound, w, None, prof)
+}
+
+/// [`topp_ra`] with an optional cap on `x = s_dot^2` at every grid point (`x_cap[k]` at `s_k`,
+/// `n + 1` values, each `>= 0`, not NaN): a speed limit. The cap joins the stage's interval of
+/// `x`, so the controllable sets are `[0, min(hi_k, x_cap[k])]` and the forward pass stays below
+/// it; with `u` constant per interval, `x` is linear in `s` between points, so a cap constant
+/// in `s` holds between them too. `None` leaves every stage exactly as [`topp_ra`] builds it.
+pub(crate) fn topp_ra_capped(
+    leg: &LegGrid,
+    bound: f64,
+    w: &[f64; 4],
+    x_cap: Option<&[f64]>,
+    prof: &mut LegProfile,
+) -> Option<f64> {
     let n = leg.intervals();
+    debug_assert!(x_cap.is_none_or(|c| c.len() == n + 1));
     prof.hi.clear();
     prof.hi.resize(n + 1, 0.0);
     prof.x.clear();
@@ -230,7 +246,7 @@ pub(crate) fn topp_ra(
     prof.u.resize(n, 0.0);
     // Backward: controllable sets K_k = [0, hi_k], K_n = {0}.
     for k in (0..n).rev() {
-        let st = Stage::new(
+        let mut st = Stage::new(
             &leg.points[k],
             &leg.points[k + 1],
             bound,
@@ -238,6 +254,9 @@ pub(crate) fn topp_ra(
             leg.ds,
             prof.hi[k + 1],
         );
+        if let Some(c) = x_cap {
+            st.x_max = st.x_max.min(c[k]);
+        }
         prof.hi[k] = st.max_x()?;
     }
     // Forward: greedy largest u keeping x_{k+1} controllable.
@@ -264,6 +283,24 @@ pub(crate) fn topp_ra(
         time += two_ds / v;
     }
     Some(time)
+}
+
+impl LegGrid {
+    /// The time-optimal profile of this leg under `|tau_j| <= bound w_j` and, if given, the cap
+    /// `x_cap` on `s_dot^2` at every point ([`topp_ra_capped`]): `(least time, x = s_dot^2 at the
+    /// n + 1 points, u = s_ddot on the n intervals)`, or `None` if no timing meets the bound.
+    /// The transfer planner's way in (an inherent method, since this module is private to
+    /// `schedule`).
+    pub(crate) fn time_optimal_profile(
+        &self,
+        bound: f64,
+        w: &[f64; 4],
+        x_cap: Option<&[f64]>,
+    ) -> Option<(f64, Vec<f64>, Vec<f64>)> {
+        let mut prof = LegProfile::default();
+        let time = topp_ra_capped(self, bound, w, x_cap, &mut prof)?;
+        Some((time, prof.x, prof.u))
+    }
 }
 
 /// Settings of the optimal scheduler.
