@@ -13,7 +13,7 @@ use std::sync::atomic::AtomicBool;
 use peppermill::{
     CanFrame, CanIoError, CanMessage, CanPort, CellConfig, Cia402State, Clock, CycleConfig,
     CycleInput, CycleState, Heartbeat, LookupTable, LoopControl, ManualClock, NmtState, NodeId,
-    Phase, StopReason, TableHeader, TableMethod, TableOffer, TableOutcome, TableRecord,
+    ControlCommand, PathRecord, Phase, StopReason, TableHeader, TableKind, control_mailbox, TableMethod, TableOffer, TableOutcome, TableRecord,
     TelemetryConsumer, Tpdo1, decode_frame, run_loop, table_mailbox, telemetry_queue,
 };
 
@@ -361,6 +361,145 @@ fn the_counter_sees_an_allocation() {
     assert_eq!((after.0 - before.0, after.1 - before.1), (1, 1));
 }
 
+/// [`table`] with path data (the path parameter is the table's time: `s_dot = 1`, `b = tau_ff -
+/// c`), so that the loop can re-time it.
+fn table_v2(id: u64, start: [f64; 4], amp_rad: f64, n: usize) -> LookupTable {
+    let v1 = table(id, start, amp_rad, n);
+    let c = [0.3, 0.2, -0.1, 0.1];
+    let path = v1
+        .records()
+        .iter()
+        .map(|r| PathRecord {
+            s: r.t_s,
+            s_dot: 1.0,
+            s_ddot: 0.0,
+            dpsi_ds: r.psi_dot,
+            a: [0.05; 4],
+            b: std::array::from_fn(|j| r.tau_ff[j] - c[j]),
+            c,
+        })
+        .collect();
+    LookupTable::with_path(*v1.header(), TableKind::Cycle, v1.records().to_vec(), path).unwrap()
+}
+
+/// 10 000 ticks of a re-timed table: override changes, controlled stops on the path and
+/// resumes, a stop at the cycle's end, a torque at its peak (the fault's controlled stop), a
+/// refused table (its controlled stop) and table switches at rest, all inside the counted
+/// region: zero allocations and zero frees.
+#[test]
+fn stops_resumes_and_override_changes_allocate_nothing() {
+    const TICKS: u64 = 10_000;
+    let cfg = CycleConfig::from_cell(&cell());
+    let counts: [i32; 4] = std::array::from_fn(|j| cfg.units[j].rad_to_counts(START[j]).unwrap());
+    let normal = feed(cfg.node_ids, counts, None);
+    let peak = cfg.units[1].nm_to_permille(cfg.peak_torque_nm[1]).unwrap();
+    let saturated: Vec<CanFrame> = normal
+        .iter()
+        .map(|f| match decode_frame(f) {
+            Ok(CanMessage::Tpdo1(node, mut t)) if node == cfg.node_ids[1] => {
+                t.torque_actual_permille = peak;
+                t.encode(node)
+            }
+            _ => *f,
+        })
+        .collect();
+    let (mut tx, rx) = table_mailbox();
+    let (mut ctl, control) = control_mailbox();
+    let mut state = CycleState::new(cfg, counts, rx, 0);
+    state.set_control(control);
+    let mut far = START;
+    far[1] += 1.0;
+    let mut offers = vec![
+        TableOffer::new(table_v2(3, far, 0.2, 50)),
+        TableOffer::new(table_v2(2, START, 0.1, 60)),
+    ];
+    let mut returned: Vec<Box<TableOffer>> = Vec::with_capacity(8);
+    tx.offer(TableOffer::new(table_v2(1, START, 0.5, 200))).unwrap();
+    let commands = [
+        (500, ControlCommand::Override(0.5)),
+        (1_500, ControlCommand::Stop),
+        (2_000, ControlCommand::Override(0.3)),
+        (2_500, ControlCommand::Resume),
+        (3_500, ControlCommand::Override(1.0)),
+        (4_000, ControlCommand::StopAtCycleEnd),
+        (5_000, ControlCommand::Resume),
+        (6_600, ControlCommand::Resume),
+        (8_600, ControlCommand::Resume),
+    ];
+    let mut seqs = Vec::with_capacity(commands.len());
+    let mut modes = Vec::with_capacity(64);
+
+    let before = alloc_counts();
+    for tick in 0..TICKS {
+        for (at, cmd) in &commands {
+            if *at == tick {
+                seqs.push(ctl.send(*cmd)); // capacity reserved: no allocation
+            }
+        }
+        match tick {
+            // At rest after the stop at the cycle's end: table 2 switches in there.
+            4_500 => {
+                if let Some(o) = offers.pop() {
+                    let _ = tx.offer(o);
+                }
+            }
+            // Elsewhere: refused at table 2's next boundary, a controlled stop.
+            7_000 => {
+                if let Some(o) = offers.pop() {
+                    let _ = tx.offer(o);
+                }
+            }
+            _ => {}
+        }
+        if let Some(o) = tx.take_returned() {
+            returned.push(o);
+        }
+        let received = if (6_000..6_010).contains(&tick) {
+            &saturated
+        } else {
+            &normal
+        };
+        let input = CycleInput {
+            tick,
+            now_ns: tick * cfg.period_ns,
+            received,
+            stop: None,
+            wake_latency_ns: 0,
+            deadline_misses: 0,
+        };
+        std::hint::black_box(state.step(&input));
+        let mode = state.telemetry().path_state;
+        if modes.last() != Some(&mode) && modes.len() < modes.capacity() {
+            modes.push(mode);
+        }
+    }
+    let after = alloc_counts();
+    assert_eq!(
+        (after.0 - before.0, after.1 - before.1),
+        (0, 0),
+        "allocations and frees in {TICKS} cycles"
+    );
+    assert_eq!(state.phase(), Phase::Running);
+    for seq in &seqs {
+        assert_eq!(ctl.outcome(*seq).is_some(), seq == seqs.last().unwrap());
+    }
+    let c = state.counters();
+    assert_eq!(c.commands, commands.len() as u64);
+    assert_eq!((c.tables_switched, c.tables_refused), (2, 1));
+    // Requested stop, the torque fault's and the refusal's.
+    assert_eq!(c.path_stops, 3);
+    use pmc_proto::telemetry::*;
+    for m in [
+        PATH_OVERRIDE_RAMP,
+        PATH_STOPPING,
+        PATH_STOPPED,
+        PATH_RESUMING,
+        PATH_STOP_AT_CYCLE_END,
+    ] {
+        assert!(modes.contains(&m), "mode {m} never seen: {modes:?}");
+    }
+}
+
 /// Code of `crates/pmc-rt/src/rt/<file>` without comments and without its `#[cfg(test)]` module.
 fn rt_code(file: &str) -> String {
     let path = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -389,6 +528,8 @@ fn the_rt_path_uses_no_lock_by_construction() {
         "handoff.rs",
         "telemetry.rs",
         "os.rs",
+        "playback.rs",
+        "control.rs",
     ];
     for file in rt_path {
         let code = rt_code(file);
@@ -401,7 +542,7 @@ fn the_rt_path_uses_no_lock_by_construction() {
             );
         }
     }
-    for file in ["cycle.rs", "deadline.rs"] {
+    for file in ["cycle.rs", "deadline.rs", "playback.rs"] {
         let code = rt_code(file);
         for alloc in [
             "Vec<",

@@ -18,9 +18,11 @@ use crate::can::{
 };
 use crate::config::{CELL_DRIVES, CellConfig};
 use crate::ipc::{TELEMETRY_SCHEMA_VERSION, TelemetrySample};
-use crate::rt::control::ControlReceiver;
+use crate::rt::control::{ControlCommand, ControlOutcome, ControlReceiver, OVERRIDE_MIN};
+use crate::rt::playback::{PlayMode, PlayTick, Playback};
 use crate::table::{LookupTable, Setpoint};
 use pmc_proto::MOTOR_NAMES;
+use pmc_proto::table::TableKind;
 
 use super::handoff::{SwitchRefusal, TableOffer, TableOutcome, TableReceiver};
 
@@ -48,9 +50,6 @@ fn first_outside(a: &[f64; CELL_DRIVES], b: &[f64; CELL_DRIVES], tolerance: f64)
         .map(|j| j as u8)
 }
 
-/// Relative tolerance of the cycle-boundary test (fraction of a table cycle).
-const BOUNDARY_TOLERANCE: f64 = 1e-9;
-
 /// Telemetry flag bit 0: a table is being streamed.
 pub const FLAG_TABLE_ACTIVE: u32 = 1 << 0;
 /// Telemetry flag bit 1: all four drives report Operation Enabled.
@@ -70,6 +69,13 @@ pub const FLAG_TABLE_REFUSED: u32 = 1 << 6;
 pub const FLAG_SETPOINT_HELD: u32 = 1 << 7;
 /// Telemetry flag bit 8: a stop was requested or a fault occurred ([`CycleState::stop_reason`]).
 pub const FLAG_STOPPING: u32 = 1 << 8;
+/// Telemetry flag bit 10: a fault that leaves the drives controllable (a torque at its limit,
+/// a refused table) stopped the cell on its path; cleared by `resume`.
+pub const FLAG_PATH_STOP_FAULT: u32 = 1 << 10;
+
+/// Ticks in a row a drive's torque actual may sit at its peak before the cell stops on the path.
+pub const TORQUE_LIMIT_TICKS: u16 = 3;
+
 /// Telemetry flag bit 9: the drives are disabled; the loop ends.
 pub const FLAG_DONE: u32 = 1 << 9;
 
@@ -330,6 +336,47 @@ impl fmt::Display for StopReason {
     }
 }
 
+/// Why the cell stopped on its path (a controlled stop, IEC 60204-1 category 2): the operator,
+/// or a fault that leaves the drives controllable (docs/rt.md, "Fault reactions").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PathStopReason {
+    /// `pmc ctl stop`.
+    Requested,
+    /// A drive's torque actual sat at its peak for [`TORQUE_LIMIT_TICKS`] ticks in a row: the
+    /// motion needs more than the drive gives (an unknown payload, a collision).
+    TorqueLimit {
+        /// The drive.
+        drive: DriveId,
+        /// Its torque actual (N m).
+        torque_nm: f64,
+    },
+    /// The RT loop refused the planner's next table while the current one ran.
+    TableRefused {
+        /// Why.
+        reason: SwitchRefusal,
+    },
+}
+
+impl PathStopReason {
+    /// Whether this is a fault's reaction (not the operator's stop).
+    pub const fn is_fault(&self) -> bool {
+        !matches!(self, Self::Requested)
+    }
+}
+
+impl fmt::Display for PathStopReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Requested => write!(f, "stop on the path requested (pmc ctl stop)"),
+            Self::TorqueLimit { drive, torque_nm } => write!(
+                f,
+                "{drive}: torque actual {torque_nm:.3} N m at its peak for                  {TORQUE_LIMIT_TICKS} ticks"
+            ),
+            Self::TableRefused { reason } => write!(f, "the next table was refused: {reason}"),
+        }
+    }
+}
+
 /// Counts of the loop's frame and table events since start.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CycleCounters {
@@ -355,6 +402,10 @@ pub struct CycleCounters {
     pub tx_fail_run_max: u16,
     /// The longest single overrun (deadlines skipped at once).
     pub skipped_max: u64,
+    /// Operator commands taken (`pmc ctl`), accepted or not.
+    pub commands: u64,
+    /// Controlled stops on the path begun (requested or a fault's reaction).
+    pub path_stops: u64,
 }
 
 /// What the runner's writes of one tick's frames came to, for [`CycleState::after_writes`].
@@ -406,13 +457,14 @@ struct Drive {
     controlword: u16,
     target_counts: i32,
     torque_offset_permille: i16,
+    /// Ticks in a row with the torque actual at the peak.
+    torque_limit_run: u16,
 }
 
 #[derive(Debug)]
 struct Active {
     offer: Box<TableOffer>,
-    start_tick: u64,
-    cycle: u64,
+    play: Playback,
 }
 
 /// Everything the loop keeps from one tick to the next, allocated once by
@@ -436,6 +488,11 @@ pub struct CycleState {
     last_refusal: Option<SwitchRefusal>,
     setpoint: Setpoint,
     t_cycle_s: f64,
+    path_s: f64,
+    /// The operator's speed override (1 unless set).
+    override_k: f64,
+    path_stop_reason: Option<PathStopReason>,
+    path_stop_fault: bool,
     counters: CycleCounters,
     tx: [CanFrame; TX_FRAMES],
     telemetry: TelemetrySample,
@@ -497,6 +554,7 @@ impl CycleState {
             controlword: Cia402Command::DisableVoltage.controlword(),
             target_counts: seed_counts[j],
             torque_offset_permille: 0,
+            torque_limit_run: 0,
         });
         let sync = encode_sync();
         let telemetry = TelemetrySample {
@@ -522,6 +580,10 @@ impl CycleState {
             last_refusal: None,
             setpoint: Setpoint::default(),
             t_cycle_s: 0.0,
+            path_s: 0.0,
+            override_k: 1.0,
+            path_stop_reason: None,
+            path_stop_fault: false,
             counters: CycleCounters::default(),
             tx: [sync; TX_FRAMES],
             telemetry,
@@ -550,6 +612,7 @@ impl CycleState {
         if let Some(reason) = input.stop {
             self.stop(reason);
         }
+        self.take_command();
         // Phases only move forward, so this runs each at most once per tick: a phase entered
         // during the tick decides the tick's frames.
         for _ in 0..=Phase::Done as usize {
@@ -641,6 +704,21 @@ impl CycleState {
     /// The table being streamed, if any.
     pub fn active_table(&self) -> Option<&LookupTable> {
         self.active.as_ref().map(|a| a.offer.table())
+    }
+
+    /// The first controlled stop on the path and why (requested or a fault's reaction).
+    pub fn path_stop_reason(&self) -> Option<PathStopReason> {
+        self.path_stop_reason
+    }
+
+    /// The active table's playback mode (`None` without a table).
+    pub fn play_mode(&self) -> Option<PlayMode> {
+        self.active.as_ref().map(|a| a.play.mode())
+    }
+
+    /// The operator's speed override.
+    pub fn speed_override(&self) -> f64 {
+        self.override_k
     }
 
     /// The latest refusal of an offer (cleared by the next accepted one).
@@ -857,10 +935,14 @@ impl CycleState {
 
     fn running(&mut self, tick: u64) {
         self.running_ticks = self.running_ticks.saturating_add(1);
-        if self.table_clock(tick) {
-            self.consider_offer(tick);
+        self.check_torque_limit();
+        let mut played = self.play(tick);
+        if played.is_none_or(|p| p.boundary) && self.consider_offer(tick) {
+            played = self.play(tick);
         }
-        let Some(active) = &self.active else {
+        let Some(pt) = played else {
+            self.t_cycle_s = 0.0;
+            self.path_s = 0.0;
             for d in &mut self.drives {
                 d.controlword = Cia402Command::EnableOperation.controlword();
                 d.target_counts = d.hold_counts;
@@ -869,12 +951,9 @@ impl CycleState {
             self.set_hold_setpoint();
             return;
         };
-        let k = tick.saturating_sub(active.start_tick);
-        // The feed-forward of the period's middle: the drive holds it over the period.
-        let sp = active
-            .offer
-            .table()
-            .command_at(k as f64 * self.cfg.period_s, self.cfg.period_s);
+        self.t_cycle_s = pt.t_table_s;
+        self.path_s = pt.path_s;
+        let sp = pt.setpoint;
         let mut out = [(0i32, 0i16); CELL_DRIVES];
         let mut bad: Option<(usize, UnitConvertError)> = None;
         for (j, d) in self.drives.iter().enumerate() {
@@ -911,43 +990,170 @@ impl CycleState {
         }
     }
 
-    /// Advances the active table's clock to `tick`; whether this tick starts a new cycle of it
-    /// (always true while holding: every tick is a boundary of the hold).
-    fn table_clock(&mut self, tick: u64) -> bool {
-        let Some(a) = &mut self.active else {
-            self.t_cycle_s = 0.0;
-            return true;
-        };
-        let cycle_time = a.offer.table().header().cycle_time_s;
-        let t = tick.saturating_sub(a.start_tick) as f64 * self.cfg.period_s;
-        // The tolerance keeps f64 rounding (150 x 0.002 s / 0.1 s = 2.9999999999999996) from
-        // putting a boundary one tick late; it is far below one tick (>= 1e-6 of a cycle).
-        let c = (t / cycle_time + BOUNDARY_TOLERANCE).floor();
-        let c = if c.is_finite() && c >= 0.0 {
-            c as u64
-        } else {
-            0
-        };
-        let boundary = c != a.cycle;
-        a.cycle = c;
-        self.t_cycle_s = (t - c as f64 * cycle_time).clamp(0.0, cycle_time);
-        boundary
+    /// Plays `tick` of the active table (docs/rt.md, "Playback along the path"): the position
+    /// of the table's time, the feed-forward of the period's middle at the current rate.
+    fn play(&mut self, tick: u64) -> Option<PlayTick> {
+        let a = self.active.as_mut()?;
+        Some(a.play.play(
+            tick,
+            a.offer.table(),
+            self.cfg.period_s,
+            &self.cfg.peak_torque_nm,
+        ))
     }
 
-    fn consider_offer(&mut self, tick: u64) {
-        if !self.tables.has_offer() {
+    /// A drive whose torque actual sits at its peak for [`TORQUE_LIMIT_TICKS`] ticks while a
+    /// table moves: the controlled stop on the path, if the table can be re-timed.
+    fn check_torque_limit(&mut self) {
+        let moving = self
+            .active
+            .as_ref()
+            .is_some_and(|a| !a.play.mode().at_rest());
+        let mut hit = None;
+        for (j, d) in self.drives.iter_mut().enumerate() {
+            let tau = d.units.permille_to_nm(d.torque_actual_permille);
+            // In the drive's own unit, so that a drive reporting its peak rounded counts.
+            let peak = d
+                .units
+                .nm_to_permille(self.cfg.peak_torque_nm[j])
+                .map_or(i32::MAX, i32::from);
+            let at_peak = i32::from(d.torque_actual_permille).abs() >= peak;
+            if moving && d.tpdos_this_tick > 0 && at_peak {
+                d.torque_limit_run = d.torque_limit_run.saturating_add(1);
+            } else if d.tpdos_this_tick > 0 || !moving {
+                d.torque_limit_run = 0;
+            }
+            if d.torque_limit_run >= TORQUE_LIMIT_TICKS && hit.is_none() {
+                hit = Some((d.id, tau));
+            }
+        }
+        if let Some((drive, torque_nm)) = hit {
+            self.path_stop(PathStopReason::TorqueLimit { drive, torque_nm });
+        }
+    }
+
+    /// Begins a controlled stop on the path. A table without path data cannot be re-timed:
+    /// a fault's reaction is then the quick stop as before, an operator's stop is refused
+    /// earlier ([`ControlOutcome::NoPathData`]).
+    fn path_stop(&mut self, reason: PathStopReason) {
+        let Some(a) = self.active.as_mut() else {
+            return;
+        };
+        if a.play.mode().at_rest() || a.play.mode() == PlayMode::Stopping {
             return;
         }
+        if a.offer.table().path().is_none() {
+            // Without path data the loop cannot stop on the path. A torque at its limit or a
+            // refused table were no faults before tables carried path data, and stay none
+            // for v1 tables: they run on as before.
+            return;
+        }
+        a.play.stop();
+        self.counters.path_stops += 1;
+        if self.path_stop_reason.is_none() || !reason.is_fault() {
+            self.path_stop_reason = Some(reason);
+        }
+        if reason.is_fault() {
+            self.path_stop_fault = true;
+        }
+    }
+
+    /// Takes the operator's newest command, if any, and reports its outcome.
+    fn take_command(&mut self) {
+        let Some((seq, cmd)) = self.control.poll() else {
+            return;
+        };
+        self.counters.commands += 1;
+        let outcome = self.command(cmd);
+        self.control.report(seq, outcome);
+    }
+
+    fn command(&mut self, cmd: ControlCommand) -> ControlOutcome {
+        if self.phase >= Phase::QuickStop {
+            return ControlOutcome::Stopping;
+        }
+        if let ControlCommand::Override(k) = cmd
+            && !(k.is_finite() && (OVERRIDE_MIN..=1.0).contains(&k))
+        {
+            return ControlOutcome::OverrideOutOfRange;
+        }
+        let running = self.phase == Phase::Running;
+        let Some(a) = self.active.as_mut().filter(|_| running) else {
+            return match cmd {
+                ControlCommand::Override(k) => {
+                    // Kept for the next table that can be re-timed.
+                    self.override_k = k;
+                    ControlOutcome::Accepted
+                }
+                _ => ControlOutcome::NotRunning,
+            };
+        };
+        let table = a.offer.table();
+        let has_path = table.path().is_some();
+        match cmd {
+            ControlCommand::Override(k) => {
+                if !has_path && k != 1.0 {
+                    return ControlOutcome::NoPathData;
+                }
+                self.override_k = k;
+                if has_path {
+                    a.play.set_override(k);
+                }
+                ControlOutcome::Accepted
+            }
+            ControlCommand::Stop => {
+                if !has_path {
+                    return ControlOutcome::NoPathData;
+                }
+                self.path_stop(PathStopReason::Requested);
+                ControlOutcome::Accepted
+            }
+            ControlCommand::Resume => {
+                if a.play.resume(has_path) {
+                    self.path_stop_fault = false;
+                    ControlOutcome::Accepted
+                } else {
+                    ControlOutcome::NotStopped
+                }
+            }
+            ControlCommand::StopAtCycleEnd => {
+                let rest = self.cfg.rest_speed_tolerance_rad_s;
+                let at_rest = table.kind() == TableKind::Motion
+                    || table.records().first().is_some_and(|r| {
+                        first_outside(&r.psi_dot, &[0.0; CELL_DRIVES], rest).is_none()
+                    });
+                if !at_rest {
+                    return ControlOutcome::NoRestAtCycleEnd;
+                }
+                if table.kind() == TableKind::Cycle {
+                    a.play.stop_at_cycle_end();
+                }
+                ControlOutcome::Accepted
+            }
+        }
+    }
+
+    /// Switches to the offered table if it fits; whether it did.
+    fn consider_offer(&mut self, tick: u64) -> bool {
+        if !self.tables.has_offer() {
+            return false;
+        }
         let Some(offer) = self.tables.take() else {
-            return; // the previous table is still waiting to be collected: try next boundary
+            return false; // the previous table is still waiting to be collected: try next boundary
         };
         match self.check_switch(offer.table()) {
             Ok(()) => {
                 let seq = offer.seq();
+                // A table with path data plays at the override from its start (at rest there,
+                // so the rate needs no ramp); one without plays on its schedule.
+                let rate = if offer.table().path().is_some() {
+                    self.override_k
+                } else {
+                    1.0
+                };
                 let old = self.active.replace(Active {
                     offer,
-                    start_tick: tick,
-                    cycle: 0,
+                    play: Playback::start(tick, rate),
                 });
                 if let Some(old) = old {
                     self.tables.give_back(old.offer);
@@ -956,6 +1162,7 @@ impl CycleState {
                 self.counters.tables_switched += 1;
                 self.last_refusal = None;
                 self.t_cycle_s = 0.0;
+                true
             }
             Err(reason) => {
                 let seq = offer.seq();
@@ -963,6 +1170,10 @@ impl CycleState {
                 self.tables.report(TableOutcome::Refused { seq, reason });
                 self.counters.tables_refused += 1;
                 self.last_refusal = Some(reason);
+                // Refused mid-run: the production the planner meant cannot go on; stop on the
+                // path rather than run a cycle nobody asked for.
+                self.path_stop(PathStopReason::TableRefused { reason });
+                false
             }
         }
     }
@@ -995,6 +1206,9 @@ impl CycleState {
             None => self
                 .drives
                 .map(|d| d.units.counts_to_rad(d.position_actual_counts)),
+            // Held at rest (stopped on the path, at a cycle's end, at a motion's end): the
+            // pose held.
+            Some(a) if a.play.mode().at_rest() => self.setpoint.psi,
             Some(a) => {
                 let Some(c0) = a.offer.table().records().first() else {
                     return Err(SwitchRefusal::CurrentNotAtRest { motor: 0 });
@@ -1107,6 +1321,7 @@ impl CycleState {
         set(self.setpoint_held, FLAG_SETPOINT_HELD);
         set(self.stop_reason.is_some(), FLAG_STOPPING);
         set(self.phase == Phase::Done, FLAG_DONE);
+        set(self.path_stop_fault, FLAG_PATH_STOP_FAULT);
         flags
     }
 
@@ -1119,17 +1334,25 @@ impl CycleState {
             Some(a) => {
                 let h = a.offer.table().header();
                 s.table_id = h.table_id;
-                s.table_cycle = a.cycle;
+                s.table_cycle = a.play.cycle();
                 s.method = h.method.code();
                 s.frequency_hz = h.frequency_hz;
+                s.path_state = a.play.mode().code();
+                s.table_kind = a.offer.table().kind().code();
+                s.speed_rate = a.play.rate();
             }
             None => {
                 s.table_id = 0;
                 s.table_cycle = 0;
                 s.method = 0;
                 s.frequency_hz = 0.0;
+                s.path_state = pmc_proto::telemetry::PATH_ON_SCHEDULE;
+                s.table_kind = 0;
+                s.speed_rate = 0.0;
             }
         }
+        s.speed_override = self.override_k;
+        s.path_s = self.path_s;
         s.t_cycle_s = self.t_cycle_s;
         s.psi_set_rad = self.setpoint.psi;
         s.psi_dot_set_rad_s = self.setpoint.psi_dot;
@@ -1153,10 +1376,13 @@ impl CycleState {
 mod tests {
     use super::*;
     use crate::can::{CanFrame, Heartbeat, Tpdo1};
+    use crate::rt::control::{ControlSender, control_mailbox};
     use crate::rt::handoff::{TableSender, table_mailbox};
+    use crate::rt::playback::{RATE_DDOT_MAX, RATE_DOT_MAX};
     use crate::rt::testkit::cell;
     use crate::table::{TableHeader, TableMethod, TableRecord};
     use core::f64::consts::TAU;
+    use pmc_proto::table::PathRecord;
 
     const START: [f64; 4] = [1.0, -2.0, 200.0, 3.0];
     const SW_OE: u16 = 0x0237;
@@ -1207,10 +1433,64 @@ mod tests {
         LookupTable::new(header, records).unwrap()
     }
 
+    /// [`wave`] with path data and of `kind`: the path parameter is the table's time (`s = t`,
+    /// `s_dot = 1`, `s_ddot = 0`), so `b = tau_ff - c`; `a` and `c` are made up per motor, so
+    /// that the rate's change costs torque (`r_dot a s_dot`). A motion is the first half of the
+    /// wave (`1 - cos`: from rest to rest), `n + 1` samples with the last at `T`.
+    fn wave_v2(id: u64, start: [f64; 4], amp_rad: f64, n: usize, kind: TableKind) -> LookupTable {
+        let v1 = wave(id, start, amp_rad, false, n);
+        let h = v1.header().sample_period_s;
+        let mut header = *v1.header();
+        let mut records = v1.records().to_vec();
+        if kind == TableKind::Motion {
+            // Half a wave at half the frequency: rest at both ends.
+            let cycle = n as f64 * h;
+            let w = TAU / (2.0 * cycle);
+            records = (0..=n)
+                .map(|k| {
+                    let t = k as f64 * h;
+                    let mut r = records[0];
+                    r.t_s = t;
+                    for j in 0..4 {
+                        let a = amp_rad * (j as f64 + 1.0);
+                        r.psi[j] = start[j] + a * (1.0 - (w * t).cos());
+                        r.psi_dot[j] = a * w * (w * t).sin();
+                        r.tau_ff[j] = 0.5 + 0.1 * (w * t).sin();
+                    }
+                    r
+                })
+                .collect();
+            header.cycle_time_s = cycle;
+            header.frequency_hz = 1.0 / cycle;
+        }
+        let last = records.len() - 1;
+        let path = records
+            .iter()
+            .enumerate()
+            .map(|(k, r)| {
+                let at_rest = kind == TableKind::Motion && (k == 0 || k == last);
+                let c = [0.4, 0.3, -0.2, 0.1];
+                PathRecord {
+                    s: r.t_s,
+                    s_dot: if at_rest { 0.0 } else { 1.0 },
+                    s_ddot: 0.0,
+                    dpsi_ds: r.psi_dot,
+                    a: [0.05, 0.1, 0.15, 0.2],
+                    b: core::array::from_fn(|j| r.tau_ff[j] - c[j]),
+                    c,
+                }
+            })
+            .collect();
+        LookupTable::with_path(header, kind, records, path).unwrap()
+    }
+
     struct Rig {
         st: CycleState,
         tx: TableSender,
+        ctl: ControlSender,
         cfg: CycleConfig,
+        /// Torque actual every drive reports (per mille).
+        torque_permille: [i16; 4],
         /// What the drives report: statusword and position per drive.
         status: [u16; 4],
         counts: [i32; 4],
@@ -1224,10 +1504,15 @@ mod tests {
             let cfg = CycleConfig::from_cell(&cell());
             let counts = core::array::from_fn(|j| cfg.units[j].rad_to_counts(START[j]).unwrap());
             let (tx, rx) = table_mailbox();
+            let (ctl, control) = control_mailbox();
+            let mut st = CycleState::new(cfg, counts, rx, 0);
+            st.set_control(control);
             Self {
-                st: CycleState::new(cfg, counts, rx, 0),
+                st,
                 tx,
+                ctl,
                 cfg,
+                torque_permille: [100; 4],
                 status: [SW_OE; 4],
                 counts,
                 drop_tpdo: [false; 4],
@@ -1242,7 +1527,7 @@ mod tests {
                     let t = Tpdo1 {
                         statusword: self.status[j],
                         position_actual_counts: self.counts[j],
-                        torque_actual_permille: 100,
+                        torque_actual_permille: self.torque_permille[j],
                     };
                     f.push(t.encode(self.cfg.node_ids[j]));
                 }
@@ -1723,5 +2008,385 @@ mod tests {
             0,
             "a requested stop is no fault"
         );
+    }
+
+    /// Sends `cmd` and steps once; the outcome the loop reported.
+    fn command(rig: &mut Rig, cmd: ControlCommand) -> Option<ControlOutcome> {
+        let seq = rig.ctl.send(cmd);
+        rig.step();
+        rig.ctl.outcome(seq)
+    }
+
+    fn tel(rig: &Rig) -> TelemetrySample {
+        *rig.st.telemetry()
+    }
+
+    #[test]
+    fn override_half_plays_the_table_at_half_speed_with_the_path_dynamics_torque() {
+        let mut rig = Rig::new();
+        let table = wave_v2(7, START, 0.5, 100, TableKind::Cycle);
+        rig.tx.offer(TableOffer::new(table.clone())).unwrap();
+        rig.step();
+        assert_eq!(tel(&rig).table_id, 7);
+        assert_eq!(
+            command(&mut rig, ControlCommand::Override(0.5)),
+            Some(ControlOutcome::Accepted)
+        );
+        // The ramp: rate falls monotonically, its change bounded, to 0.5.
+        let h = rig.cfg.period_s;
+        let mut last = tel(&rig).speed_rate;
+        let mut ticks = 0;
+        while tel(&rig).path_state != pmc_proto::telemetry::PATH_ON_SCHEDULE {
+            rig.step();
+            let r = tel(&rig).speed_rate;
+            assert!(r <= last + 1e-15 && last - r <= RATE_DOT_MAX * h + 1e-12);
+            last = r;
+            ticks += 1;
+            assert!(ticks < 1000, "the ramp never ends");
+        }
+        assert_eq!(tel(&rig).speed_rate, 0.5);
+        assert_eq!(tel(&rig).speed_override, 0.5);
+        // Steady at 0.5: the table's time advances h / 2 a tick; speed halves, and the torque
+        // is the path dynamics' at s_dot = s_T_dot / 2: r^2 (tau_T - c) + c.
+        let t0 = tel(&rig).t_cycle_s;
+        for k in 1..=40 {
+            let out = rig.step();
+            let s = tel(&rig);
+            let t = t0 + k as f64 * h * 0.5;
+            let t = t - (t / table.header().cycle_time_s).floor() * table.header().cycle_time_s;
+            assert!(
+                (s.t_cycle_s - t).abs() < 1e-9,
+                "tick {k}: {} vs {t}",
+                s.t_cycle_s
+            );
+            let sp = table.setpoint_at(s.t_cycle_s);
+            let mid = s.t_cycle_s + 0.25 * h;
+            let tau_t = table.setpoint_at(mid).tau_ff;
+            let p = table.path_terms_at(mid).unwrap();
+            for j in 0..4 {
+                assert!((s.psi_set_rad[j] - sp.psi[j]).abs() < 1e-12);
+                assert!((s.psi_dot_set_rad_s[j] - 0.5 * sp.psi_dot[j]).abs() < 1e-12);
+                let want = 0.25 * (tau_t[j] - p.c[j]) + p.c[j];
+                assert!(
+                    (s.tau_ff_nm[j] - want).abs() < 1e-12,
+                    "{} {want}",
+                    s.tau_ff_nm[j]
+                );
+                let permille = rig.cfg.units[j].nm_to_permille(want).unwrap();
+                assert_eq!(rpdo(&out[j]).torque_offset_permille, permille);
+            }
+        }
+        // Back to 1: exactly the table again once the ramp ends.
+        assert_eq!(
+            command(&mut rig, ControlCommand::Override(1.0)),
+            Some(ControlOutcome::Accepted)
+        );
+        while tel(&rig).path_state != pmc_proto::telemetry::PATH_ON_SCHEDULE {
+            rig.step();
+        }
+        rig.step();
+        let s = tel(&rig);
+        let sp = table.command_at(s.t_cycle_s, h);
+        assert_eq!(s.speed_rate, 1.0);
+        assert_eq!(s.psi_set_rad, sp.psi);
+        assert_eq!(s.tau_ff_nm, sp.tau_ff);
+    }
+
+    #[test]
+    fn a_stop_on_the_path_decelerates_holds_on_the_path_with_the_static_torque_and_resumes() {
+        let mut rig = Rig::new();
+        let table = wave_v2(8, START, 0.5, 200, TableKind::Cycle);
+        rig.tx.offer(TableOffer::new(table.clone())).unwrap();
+        for _ in 0..60 {
+            rig.step();
+        }
+        let h = rig.cfg.period_s;
+        let max_step = (0..4)
+            .map(|j| {
+                table
+                    .records()
+                    .iter()
+                    .map(|r| r.psi_dot[j].abs())
+                    .fold(0.0, f64::max)
+                    * h
+            })
+            .fold(0.0, f64::max);
+        assert_eq!(
+            command(&mut rig, ControlCommand::Stop),
+            Some(ControlOutcome::Accepted)
+        );
+        assert_eq!(rig.st.path_stop_reason(), Some(PathStopReason::Requested));
+        let mut prev = tel(&rig);
+        let mut rate_dot_prev = 0.0;
+        let mut stop_ticks = 0;
+        while tel(&rig).path_state != pmc_proto::telemetry::PATH_STOPPED {
+            rig.step();
+            let s = tel(&rig);
+            // On the path: the table's own position at the table's time.
+            let sp = table.setpoint_at(s.t_cycle_s);
+            for j in 0..4 {
+                assert!((s.psi_set_rad[j] - sp.psi[j]).abs() < 1e-12);
+                assert!((s.psi_set_rad[j] - prev.psi_set_rad[j]).abs() <= max_step + 1e-12);
+                assert!(s.tau_ff_nm[j].abs() <= rig.cfg.peak_torque_nm[j]);
+            }
+            let rate_dot = (s.speed_rate - prev.speed_rate) / h;
+            assert!(rate_dot <= 1e-12, "the rate never rises while stopping");
+            assert!(rate_dot >= -RATE_DOT_MAX - 1e-9);
+            assert!((rate_dot - rate_dot_prev).abs() <= RATE_DDOT_MAX * h + 1e-9);
+            rate_dot_prev = rate_dot;
+            prev = s;
+            stop_ticks += 1;
+            assert!(stop_ticks < 1000);
+        }
+        // Bounded by the ramp limits: 1 / RATE_DOT_MAX + RATE_DOT_MAX / RATE_DDOT_MAX.
+        let bound = 1.0 / RATE_DOT_MAX + RATE_DOT_MAX / RATE_DDOT_MAX;
+        assert!(
+            stop_ticks as f64 * h <= bound + 2.0 * h,
+            "{stop_ticks} ticks"
+        );
+        assert!(
+            stop_ticks as f64 * h >= 1.0 / RATE_DOT_MAX,
+            "{stop_ticks} ticks"
+        );
+        // Held: the pose stays, speed 0, the feed-forward is the static torque c there.
+        let held = tel(&rig);
+        for _ in 0..20 {
+            rig.step();
+            let s = tel(&rig);
+            assert_eq!(s.psi_set_rad, held.psi_set_rad);
+            assert_eq!(s.psi_dot_set_rad_s, [0.0; 4]);
+            let c = table.path_terms_at(s.t_cycle_s).unwrap().c;
+            for j in 0..4 {
+                assert!((s.tau_ff_nm[j] - c[j]).abs() < 1e-12);
+            }
+            assert_eq!(s.speed_rate, 0.0);
+        }
+        assert_eq!(
+            command(&mut rig, ControlCommand::Stop),
+            Some(ControlOutcome::Accepted),
+            "stop while stopped is no error"
+        );
+        assert_eq!(
+            command(&mut rig, ControlCommand::Resume),
+            Some(ControlOutcome::Accepted)
+        );
+        let mut ticks = 0;
+        while tel(&rig).path_state != pmc_proto::telemetry::PATH_ON_SCHEDULE {
+            rig.step();
+            let s = tel(&rig);
+            let sp = table.setpoint_at(s.t_cycle_s);
+            for j in 0..4 {
+                assert!((s.psi_set_rad[j] - sp.psi[j]).abs() < 1e-12);
+            }
+            ticks += 1;
+            assert!(ticks < 1000);
+        }
+        assert_eq!(tel(&rig).speed_rate, 1.0);
+        assert_eq!(
+            command(&mut rig, ControlCommand::Resume),
+            Some(ControlOutcome::NotStopped)
+        );
+        assert_eq!(rig.st.counters().path_stops, 1);
+        assert_eq!(tel(&rig).flags & FLAG_PATH_STOP_FAULT, 0);
+    }
+
+    #[test]
+    fn stop_at_cycle_end_holds_at_the_start_and_a_motion_from_there_switches_in_and_holds_at_its_end()
+     {
+        let mut rig = Rig::new();
+        let table = wave_v2(9, START, 0.5, 50, TableKind::Cycle);
+        rig.tx.offer(TableOffer::new(table)).unwrap();
+        for _ in 0..10 {
+            rig.step();
+        }
+        assert_eq!(
+            command(&mut rig, ControlCommand::StopAtCycleEnd),
+            Some(ControlOutcome::Accepted)
+        );
+        for _ in 11..50 {
+            rig.step();
+            assert_eq!(
+                tel(&rig).path_state,
+                pmc_proto::telemetry::PATH_STOP_AT_CYCLE_END
+            );
+        }
+        rig.step(); // tick 50: the boundary
+        let s = tel(&rig);
+        assert_eq!(s.path_state, pmc_proto::telemetry::PATH_STOPPED);
+        assert_eq!(s.t_cycle_s, 0.0);
+        assert_eq!(s.table_cycle, 1);
+        let start_counts: [i32; 4] =
+            core::array::from_fn(|j| rig.cfg.units[j].rad_to_counts(START[j]).unwrap());
+        for _ in 0..5 {
+            let out = rig.step();
+            for j in 0..4 {
+                assert_eq!(rpdo(&out[j]).target_position_counts, start_counts[j]);
+            }
+        }
+        // A motion from the held pose switches in at once and ends at rest elsewhere.
+        let motion = wave_v2(10, START, 0.1, 30, TableKind::Motion);
+        let end = motion.records().last().unwrap().psi;
+        rig.tx.offer(TableOffer::new(motion)).unwrap();
+        rig.step();
+        assert_eq!(tel(&rig).table_id, 10);
+        assert_eq!(tel(&rig).table_kind, TableKind::Motion.code());
+        for _ in 0..30 {
+            rig.step();
+        }
+        let s = tel(&rig);
+        assert_eq!(s.path_state, pmc_proto::telemetry::PATH_MOTION_DONE);
+        assert_eq!(s.psi_set_rad, end);
+        for _ in 0..10 {
+            rig.step();
+            assert_eq!(tel(&rig).psi_set_rad, end, "held at the motion's end");
+            assert_eq!(tel(&rig).psi_dot_set_rad_s, [0.0; 4]);
+        }
+        // The cycle that starts there switches in (once the replaced table was collected).
+        assert_eq!(rig.tx.take_returned().unwrap().table().header().table_id, 9);
+        rig.tx
+            .offer(TableOffer::new(wave_v2(11, end, 0.2, 40, TableKind::Cycle)))
+            .unwrap();
+        rig.step();
+        assert_eq!(rig.tx.outcome(), Some(TableOutcome::Accepted { seq: 3 }));
+        assert_eq!(tel(&rig).table_id, 11);
+        assert_eq!(tel(&rig).path_state, pmc_proto::telemetry::PATH_ON_SCHEDULE);
+    }
+
+    #[test]
+    fn a_v1_table_cannot_be_retimed_but_stops_at_its_cycle_end() {
+        let mut rig = Rig::new();
+        rig.tx
+            .offer(TableOffer::new(wave(12, START, 0.5, false, 50)))
+            .unwrap();
+        rig.step();
+        assert_eq!(
+            command(&mut rig, ControlCommand::Stop),
+            Some(ControlOutcome::NoPathData)
+        );
+        assert_eq!(
+            command(&mut rig, ControlCommand::Override(0.5)),
+            Some(ControlOutcome::NoPathData)
+        );
+        assert_eq!(
+            command(&mut rig, ControlCommand::Override(1.5)),
+            Some(ControlOutcome::OverrideOutOfRange)
+        );
+        assert_eq!(
+            command(&mut rig, ControlCommand::Override(f64::NAN)),
+            Some(ControlOutcome::OverrideOutOfRange)
+        );
+        assert_eq!(
+            command(&mut rig, ControlCommand::StopAtCycleEnd),
+            Some(ControlOutcome::Accepted)
+        );
+        while tel(&rig).path_state != pmc_proto::telemetry::PATH_STOPPED {
+            rig.step();
+            assert!(rig.tick < 100);
+        }
+        assert_eq!(tel(&rig).t_cycle_s, 0.0);
+        // Resumed at once (at rest there, so no speed step): exactly the table again.
+        assert_eq!(
+            command(&mut rig, ControlCommand::Resume),
+            Some(ControlOutcome::Accepted)
+        );
+        assert_eq!(tel(&rig).speed_rate, 1.0);
+        // A moving-at-start table cannot hold at its cycle's end.
+        let mut rig = Rig::new();
+        rig.tx
+            .offer(TableOffer::new(wave(13, START, 0.5, true, 50)))
+            .unwrap();
+        rig.status = [SW_OE; 4];
+        rig.step();
+        if tel(&rig).table_id == 13 {
+            assert_eq!(
+                command(&mut rig, ControlCommand::StopAtCycleEnd),
+                Some(ControlOutcome::NoRestAtCycleEnd)
+            );
+        }
+    }
+
+    #[test]
+    fn commands_without_a_table_or_while_stopping() {
+        let mut rig = Rig::new();
+        rig.step();
+        assert_eq!(
+            command(&mut rig, ControlCommand::Stop),
+            Some(ControlOutcome::NotRunning)
+        );
+        assert_eq!(
+            command(&mut rig, ControlCommand::Override(0.5)),
+            Some(ControlOutcome::Accepted),
+            "kept for the next table"
+        );
+        rig.tx
+            .offer(TableOffer::new(wave_v2(
+                14,
+                START,
+                0.5,
+                50,
+                TableKind::Cycle,
+            )))
+            .unwrap();
+        rig.step();
+        assert_eq!(tel(&rig).speed_rate, 0.5, "starts at the override");
+        rig.step_with(&rig.feed(), Some(StopReason::Requested));
+        assert_eq!(
+            command(&mut rig, ControlCommand::Resume),
+            Some(ControlOutcome::Stopping)
+        );
+    }
+
+    #[test]
+    fn a_torque_at_its_peak_or_a_refused_table_stops_on_the_path() {
+        let mut rig = Rig::new();
+        let table = wave_v2(15, START, 0.5, 100, TableKind::Cycle);
+        rig.tx.offer(TableOffer::new(table)).unwrap();
+        for _ in 0..20 {
+            rig.step();
+        }
+        let peak = rig.cfg.units[2]
+            .nm_to_permille(rig.cfg.peak_torque_nm[2])
+            .unwrap();
+        rig.torque_permille[2] = -peak;
+        for _ in 0..TORQUE_LIMIT_TICKS - 1 {
+            rig.step();
+            assert_eq!(tel(&rig).path_state, pmc_proto::telemetry::PATH_ON_SCHEDULE);
+        }
+        rig.step();
+        rig.step();
+        assert_eq!(tel(&rig).path_state, pmc_proto::telemetry::PATH_STOPPING);
+        assert_eq!(tel(&rig).flags & FLAG_PATH_STOP_FAULT, FLAG_PATH_STOP_FAULT);
+        assert!(matches!(
+            rig.st.path_stop_reason(),
+            Some(PathStopReason::TorqueLimit { drive, .. }) if drive.motor == 2
+        ));
+        assert_eq!(rig.st.phase(), Phase::Running, "power kept: no quick stop");
+        // Refused table mid-run: a second cell, a table from elsewhere.
+        let mut rig = Rig::new();
+        rig.tx
+            .offer(TableOffer::new(wave_v2(
+                16,
+                START,
+                0.5,
+                50,
+                TableKind::Cycle,
+            )))
+            .unwrap();
+        rig.step();
+        let mut off = START;
+        off[0] += 0.5;
+        rig.tx
+            .offer(TableOffer::new(wave_v2(17, off, 0.5, 50, TableKind::Cycle)))
+            .unwrap();
+        for _ in 0..50 {
+            rig.step();
+        }
+        assert_eq!(
+            rig.st.path_stop_reason(),
+            Some(PathStopReason::TableRefused {
+                reason: SwitchRefusal::PoseMismatch { motor: 0 }
+            })
+        );
+        assert_eq!(tel(&rig).path_state, pmc_proto::telemetry::PATH_STOPPING);
     }
 }

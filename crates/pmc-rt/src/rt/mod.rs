@@ -14,6 +14,7 @@ mod deadline;
 mod handoff;
 mod heartbeat;
 mod os;
+mod playback;
 mod port;
 mod runner;
 mod startup;
@@ -29,9 +30,10 @@ pub use control::{
 pub use cycle::{
     CycleConfig, CycleCounters, CycleInput, CycleState, DISABLE_TIMEOUT_MS, DriveId,
     ENABLE_TIMEOUT_MS, FLAG_DONE, FLAG_ENABLING, FLAG_FAULT, FLAG_OPERATION_ENABLED,
-    FLAG_QUICK_STOP, FLAG_SETPOINT_HELD, FLAG_STOPPING, FLAG_TABLE_ACTIVE, FLAG_TABLE_PENDING,
-    FLAG_TABLE_REFUSED, Phase, QUICK_STOP_TIMEOUT_MS, REST_SPEED_TOLERANCE_RAD_S,
-    START_POSE_TOLERANCE_RAD, StopReason, TX_FRAMES, TxReport, drive_state_code,
+    FLAG_PATH_STOP_FAULT, FLAG_QUICK_STOP, FLAG_SETPOINT_HELD, FLAG_STOPPING, FLAG_TABLE_ACTIVE,
+    FLAG_TABLE_PENDING, FLAG_TABLE_REFUSED, PathStopReason, Phase, QUICK_STOP_TIMEOUT_MS,
+    REST_SPEED_TOLERANCE_RAD_S, START_POSE_TOLERANCE_RAD, StopReason, TORQUE_LIMIT_TICKS,
+    TX_FRAMES, TxReport, drive_state_code,
 };
 pub use deadline::{DeadlineTimer, Wake};
 pub use handoff::{
@@ -42,6 +44,7 @@ pub use os::{
     OsError, install_stop_signal_handlers, keep_current_thread_off, lock_all_memory,
     pin_current_thread, set_current_thread_fifo, stop_signal_flag,
 };
+pub use playback::{PlayMode, PlayTick, Playback, RATE_DDOT_MAX, RATE_DOT_MAX, scaled_torque};
 pub use port::CanPort;
 pub use runner::{
     LoopControl, LoopSummary, RX_CAPACITY, RtSetupReport, STACK_PREFAULT_BYTES, prepare_rt_thread,
