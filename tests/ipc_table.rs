@@ -560,14 +560,14 @@ fn table_inspect_summarises_a_valid_table_and_names_what_is_wrong_with_a_bad_one
     let bytes = std::fs::read(&files.table).unwrap();
     let bad = files.dir.join("bad.pmct");
     let mut flipped = bytes.clone();
-    flipped[4] = 2; // format version
+    flipped[4] = 3; // format version (the planner writes 2)
     std::fs::write(&bad, &flipped).unwrap();
     let out = inspect(&bad);
     let (_, stderr) = text(&out);
     assert!(!out.status.success());
     assert!(
         stderr.contains(&format!(
-            "{}: format version = 2 is not supported",
+            "{}: format version = 3 is not supported",
             bad.display()
         )),
         "{stderr}"
@@ -577,7 +577,7 @@ fn table_inspect_summarises_a_valid_table_and_names_what_is_wrong_with_a_bad_one
     let (_, stderr) = text(&out);
     assert!(!out.status.success());
     assert!(
-        stderr.contains("52067 bytes, but the header's sample count = 500 makes 52068 bytes"),
+        stderr.contains("128067 bytes, but the header's sample count = 500 makes 128068 bytes"),
         "{stderr}"
     );
 }

@@ -6,7 +6,7 @@ use std::cell::Cell;
 use std::path::{Path, PathBuf};
 
 use peppermill::{
-    LookupTable, Method, PlanRequest, PmcConfig, TABLE_CRC_LEN, TABLE_HEADER_LEN, TABLE_RECORD_LEN,
+    LookupTable, Method, PlanRequest, PmcConfig, TABLE_CRC_LEN, TABLE_HEADER_LEN, TABLE_RECORD_LEN_V2,
     TableDecodeError, TableReadError, TableWriteError, encode, plan_adept, read_file,
     table_from_plan, write_file,
 };
@@ -120,7 +120,7 @@ fn a_planned_table_survives_the_file_round_trip() {
     assert_eq!(bytes, encode(&table));
     assert_eq!(
         bytes.len(),
-        TABLE_HEADER_LEN + 167 * TABLE_RECORD_LEN + TABLE_CRC_LEN
+        TABLE_HEADER_LEN + 167 * TABLE_RECORD_LEN_V2 + TABLE_CRC_LEN
     );
     assert_eq!(read_file(&path).unwrap(), table);
 }
@@ -164,7 +164,8 @@ fn read_errors_name_the_file_field_and_value() {
 
     // A NaN torque with a valid CRC: only the content check can catch it.
     let mut bytes = encode(&real_table(3.0));
-    let off = TABLE_HEADER_LEN + 17 * TABLE_RECORD_LEN + 8 + 24 * 2 + 16;
+    // The planner writes format v2: 256-byte records, tau_ff where v1 has it.
+    let off = TABLE_HEADER_LEN + 17 * TABLE_RECORD_LEN_V2 + 8 + 24 * 2 + 16;
     bytes[off..off + 8].copy_from_slice(&f64::NAN.to_le_bytes());
     let body = bytes.len() - TABLE_CRC_LEN;
     let crc = crc32fast::hash(&bytes[..body]);
