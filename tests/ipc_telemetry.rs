@@ -52,8 +52,13 @@ fn sample(tick: u64) -> TelemetrySample {
         drive_state: [(tick % 7) as u8; 4],
         tpdo_missing: [0; 4],
         method: 1,
-        reserved: [0; 7],
+        path_state: (tick % 7) as u8,
+        table_kind: (tick % 2) as u8,
+        reserved: [0; 5],
         frequency_hz: 1.0,
+        speed_rate: 1.0 - (tick % 100) as f64 * 1e-3,
+        speed_override: 0.5 + (tick % 50) as f64 * 1e-2,
+        path_s: t * 1e-4,
     }
 }
 

@@ -47,8 +47,13 @@ fn bits(s: &TelemetrySample) -> Vec<u64> {
     v.extend(s.drive_state.iter().map(|&b| u64::from(b)));
     v.extend(s.tpdo_missing.iter().map(|&b| u64::from(b)));
     v.push(u64::from(s.method));
+    v.push(u64::from(s.path_state));
+    v.push(u64::from(s.table_kind));
     v.extend(s.reserved.iter().map(|&b| u64::from(b)));
     v.push(s.frequency_hz.to_bits());
+    v.push(s.speed_rate.to_bits());
+    v.push(s.speed_override.to_bits());
+    v.push(s.path_s.to_bits());
     v
 }
 
@@ -114,8 +119,13 @@ fn samples(n: usize, seed: u64) -> Vec<TelemetrySample> {
                 drive_state: (r.next() as u32).to_le_bytes(),
                 tpdo_missing: (r.next() as u32).to_le_bytes(),
                 method: r.next() as u8,
-                reserved: [r.next() as u8, 0, 0, 0, 0, 0, 255],
+                path_state: r.next() as u8,
+                table_kind: r.next() as u8,
+                reserved: [r.next() as u8, 0, 0, 0, 255],
                 frequency_hz: r.f64(),
+                speed_rate: r.f64(),
+                speed_override: r.f64(),
+                path_s: r.f64(),
             }
         })
         .collect()

@@ -67,8 +67,13 @@ fn samples(n: u64) -> Vec<TelemetrySample> {
                 drive_state: [5, 5, 5, (i % 6) as u8],
                 tpdo_missing: [0, (i % 2) as u8, 0, 0],
                 method: 1,
-                reserved: [0; 7],
+                path_state: (i % 7) as u8,
+                table_kind: 0,
+                reserved: [0; 5],
                 frequency_hz: 1.0,
+                speed_rate: x,
+                speed_override: 0.5,
+                path_s: t * 1e-3,
             }
         })
         .collect()
@@ -194,7 +199,8 @@ fn a_finished_recording_reads_back_message_by_message_in_the_mcap_projects_own_r
     assert!(neg_zero == 0.0 && neg_zero.is_sign_negative());
 
     // The check can fail: one byte flipped in the middle of the file (inside a chunk's
-    // compressed data) is refused, naming the chunk's CRC, by both ways of reading.
+    // compressed data) is refused, naming the chunk's CRC or zstd's check, by both ways of
+    // reading.
     let mut bytes = std::fs::read(&path).unwrap();
     let mid = bytes.len() / 2;
     bytes[mid] ^= 0xFF;
@@ -207,7 +213,12 @@ fn a_finished_recording_reads_back_message_by_message_in_the_mcap_projects_own_r
             !out.status.success(),
             "stream {stream}: accepted a flipped byte"
         );
-        assert!(err.contains("CRCValidationError"), "stream {stream}: {err}");
+        // The chunk CRC covers the uncompressed data, so a flip that zstd's own frame checks
+        // catch fails in the decompression first; which one depends on where the byte lands.
+        assert!(
+            err.contains("CRCValidationError") || err.contains("Data corruption detected"),
+            "stream {stream}: {err}"
+        );
     }
 }
 

@@ -41,8 +41,13 @@ fn sample(tick: u64) -> TelemetrySample {
         drive_state: [5; 4],
         tpdo_missing: [0, 1, 0, 0],
         method: 1,
-        reserved: [0; 7],
+        path_state: (tick % 7) as u8,
+        table_kind: 0,
+        reserved: [0; 5],
         frequency_hz: 1.0,
+        speed_rate: 1.0 - 1e-3 * (tick % 10) as f64,
+        speed_override: 0.75,
+        path_s: t * 1e-3,
     }
 }
 

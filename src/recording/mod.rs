@@ -381,12 +381,27 @@ pub fn sample_to_json(s: &TelemetrySample) -> Value {
     m.insert("drive_state".into(), u8s(&s.drive_state));
     m.insert("tpdo_missing".into(), u8s(&s.tpdo_missing));
     m.insert("method".into(), s.method.into());
+    m.insert("path_state".into(), s.path_state.into());
+    m.insert("table_kind".into(), s.table_kind.into());
     m.insert("reserved".into(), u8s(&s.reserved));
     m.insert("frequency_hz".into(), f64_json(s.frequency_hz));
+    m.insert("speed_rate".into(), f64_json(s.speed_rate));
+    m.insert("speed_override".into(), f64_json(s.speed_override));
+    m.insert("path_s".into(), f64_json(s.path_s));
     Value::Object(m)
 }
 
+/// The telemetry schema version whose samples had no path state, table kind, speed rate,
+/// override or path parameter (and 7 reserved bytes); [`sample_from_json`] still reads them.
+const TELEMETRY_SCHEMA_V1: u32 = 1;
+
 /// Reads back what [`sample_to_json`] wrote, bit for bit.
+///
+/// A sample of schema version 1 (recordings made before schema 2)
+/// reads too, keeping its `schema_version`: its 7 reserved bytes are dropped and the fields it
+/// did not have take the values of a cell that knew no override: `path_state` 0 (on
+/// schedule), `table_kind` 0 (cycle), `speed_rate` 1, `speed_override` 1, `path_s` 0
+/// (docs/recording.md).
 pub fn sample_from_json(v: &Value) -> Result<TelemetrySample, String> {
     let m = v.as_object().ok_or("not a JSON object")?;
     let get = |k: &str| m.get(k).ok_or_else(|| format!("no field {k}"));
@@ -430,8 +445,26 @@ pub fn sample_from_json(v: &Value) -> Result<TelemetrySample, String> {
         }
         Ok(out)
     }
+    let schema_version = u32f("schema_version")?;
+    let u8f = |k: &str| -> Result<u8, String> {
+        u8::try_from(u64f(k)?).map_err(|_| format!("{k}: out of range"))
+    };
+    let (path_state, table_kind, reserved, speed_rate, speed_override, path_s) =
+        if schema_version == TELEMETRY_SCHEMA_V1 {
+            u8a::<7>("reserved", m.get("reserved"))?;
+            (0, 0, [0; 5], 1.0, 1.0, 0.0)
+        } else {
+            (
+                u8f("path_state")?,
+                u8f("table_kind")?,
+                u8a("reserved", m.get("reserved"))?,
+                f64f("speed_rate")?,
+                f64f("speed_override")?,
+                f64f("path_s")?,
+            )
+        };
     Ok(TelemetrySample {
-        schema_version: u32f("schema_version")?,
+        schema_version,
         flags: u32f("flags")?,
         tick: u64f("tick")?,
         table_id: u64f("table_id")?,
@@ -453,9 +486,14 @@ pub fn sample_from_json(v: &Value) -> Result<TelemetrySample, String> {
         telemetry_dropped: u64f(U64_COUNTERS[6])?,
         drive_state: u8a("drive_state", m.get("drive_state"))?,
         tpdo_missing: u8a("tpdo_missing", m.get("tpdo_missing"))?,
-        method: u8::try_from(u64f("method")?).map_err(|_| "method: out of range".to_string())?,
-        reserved: u8a("reserved", m.get("reserved"))?,
+        method: u8f("method")?,
+        path_state,
+        table_kind,
+        reserved,
         frequency_hz: f64f("frequency_hz")?,
+        speed_rate,
+        speed_override,
+        path_s,
     })
 }
 
@@ -533,8 +571,37 @@ pub fn telemetry_json_schema() -> Value {
         bytes(4, "consecutive missing TPDOs per drive"),
     );
     p.insert("method".into(), int("method code of the table"));
-    p.insert("reserved".into(), bytes(7, "padding, zero"));
+    p.insert(
+        "path_state".into(),
+        int(
+            "where the playback is along the path: 0 on schedule, 1 stopping, 2 stopped on \
+             path, 3 resuming, 4 stop at cycle end, 5 motion done, 6 override ramp",
+        ),
+    );
+    p.insert(
+        "table_kind".into(),
+        int("kind of the table in use: 0 cycle, 1 one-shot motion"),
+    );
+    p.insert("reserved".into(), bytes(5, "padding, zero"));
     p.insert("frequency_hz".into(), number_or_string());
+    let described = |d: &str| {
+        let mut v = number_or_string();
+        v["description"] =
+            Value::String(format!("{d}; {}", v["description"].as_str().unwrap_or("")));
+        v
+    };
+    p.insert(
+        "speed_rate".into(),
+        described("rate of table time against real time: 1 on schedule, 0 stopped on the path"),
+    );
+    p.insert(
+        "speed_override".into(),
+        described("speed override K the operator set (pmc ctl override K), 1 unless set"),
+    );
+    p.insert(
+        "path_s".into(),
+        described("path parameter s of this tick's setpoint (0 for a v1 table)"),
+    );
     let required: Vec<Value> = p.keys().map(|k| Value::String(k.clone())).collect();
     serde_json::json!({
         "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -643,4 +710,79 @@ pub fn missed_ticks(samples: &[TelemetrySample]) -> u64 {
         .windows(2)
         .map(|w| w[1].tick.saturating_sub(w[0].tick).saturating_sub(1))
         .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample() -> TelemetrySample {
+        TelemetrySample {
+            schema_version: pmc_rt::TELEMETRY_SCHEMA_VERSION,
+            tick: 42,
+            path_state: 3,
+            table_kind: 1,
+            reserved: [0, 0, 0, 0, 9],
+            frequency_hz: 1.0,
+            speed_rate: 0.25,
+            speed_override: 0.5,
+            path_s: 0.125,
+            ..TelemetrySample::default()
+        }
+    }
+
+    #[test]
+    fn a_schema_2_sample_round_trips_with_its_new_fields() {
+        let s = sample();
+        assert_eq!(sample_from_json(&sample_to_json(&s)), Ok(s));
+        let mut v = sample_to_json(&s);
+        v.as_object_mut().unwrap().remove("speed_override");
+        assert_eq!(
+            sample_from_json(&v),
+            Err("no field speed_override".to_string())
+        );
+    }
+
+    #[test]
+    fn a_schema_1_sample_reads_with_the_new_fields_at_their_defaults() {
+        // What a schema 1 recorder wrote: no new fields, 7 reserved bytes.
+        let mut v = sample_to_json(&sample());
+        let m = v.as_object_mut().unwrap();
+        for k in [
+            "path_state",
+            "table_kind",
+            "speed_rate",
+            "speed_override",
+            "path_s",
+        ] {
+            m.remove(k);
+        }
+        m.insert("schema_version".into(), 1.into());
+        m.insert("reserved".into(), u8s(&[0; 7]));
+        let s = sample_from_json(&v).unwrap();
+        assert_eq!(s.schema_version, 1);
+        assert_eq!((s.tick, s.frequency_hz), (42, 1.0));
+        assert_eq!((s.path_state, s.table_kind, s.reserved), (0, 0, [0; 5]));
+        assert_eq!((s.speed_rate, s.speed_override, s.path_s), (1.0, 1.0, 0.0));
+        // Its reserved bytes are still checked.
+        v["reserved"] = u8s(&[0; 5]);
+        assert_eq!(
+            sample_from_json(&v),
+            Err("reserved: 5 values, not 7".to_string())
+        );
+    }
+
+    #[test]
+    fn the_stored_schema_lists_every_field() {
+        let schema = telemetry_json_schema();
+        let props = schema["properties"].as_object().unwrap();
+        let fields = sample_to_json(&sample());
+        let mut keys: Vec<&String> = fields.as_object().unwrap().keys().collect();
+        let mut names: Vec<&String> = props.keys().collect();
+        keys.sort();
+        names.sort();
+        assert_eq!(names, keys);
+        assert_eq!(schema["required"].as_array().unwrap().len(), keys.len());
+        assert_eq!(props["reserved"]["minItems"], 5);
+    }
 }
