@@ -186,6 +186,8 @@ struct RawDrives {
     abort_connection_option: String,
     #[serde(default)]
     sdo: Vec<RawSdo>,
+    #[serde(default)]
+    park_position_rad: Option<Vec<f64>>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -429,6 +431,9 @@ pub struct CellConfig {
     pub monitor: CellMonitor,
     /// Worst-case bus load of the cyclic traffic at `rt.period_us` (at most 70 %).
     pub bus_load: BusLoad,
+    /// `drives.park-position-rad` (optional): the motor angles `pmc park` moves to (rad), in
+    /// motor order, each within its `position-limit-rad`; `None` when the file has none.
+    pub park_position_rad: Option<[f64; CELL_DRIVES]>,
 }
 
 struct Checker<'a> {
@@ -487,6 +492,7 @@ impl CellConfig {
         let d = &raw.drives;
         let heartbeat = validate_heartbeat(&ck, d)?;
         let drives = validate_drives(&ck, d)?;
+        let park_position_rad = validate_park(&ck, d.park_position_rad.as_deref(), &drives)?;
         let r = &raw.rt;
         let period_us: u32 = ck.int("rt.period-us", r.period_us, 100, 1_000_000)?;
         let interpolation = InterpolationPeriod::from_us(period_us).ok_or_else(|| {
@@ -559,6 +565,7 @@ impl CellConfig {
                 margin_warning_fraction: fraction,
             },
             bus_load: load,
+            park_position_rad,
         })
     }
 }
@@ -751,6 +758,39 @@ fn validate_heartbeat(
     })
 }
 
+/// `drives.park-position-rad`: four finite motor angles, each within its position limits.
+fn validate_park(
+    ck: &Checker<'_>,
+    park: Option<&[f64]>,
+    drives: &[CellDrive; CELL_DRIVES],
+) -> Result<Option<[f64; CELL_DRIVES]>, CellConfigLoadError> {
+    let key = "drives.park-position-rad";
+    let Some(park) = park else {
+        return Ok(None);
+    };
+    let Ok(psi) = <[f64; CELL_DRIVES]>::try_from(park) else {
+        return Err(ck.fail(
+            key,
+            format!("{park:?}"),
+            "needs exactly four motor angles (psi_1L, psi_1R, psi_2L, psi_2R)",
+        ));
+    };
+    for (i, (&v, d)) in psi.iter().zip(drives).enumerate() {
+        let [lo, hi] = d.position_limit_rad;
+        if !v.is_finite() {
+            return Err(ck.fail(&motor_key(key, i), v, "must be a finite number"));
+        }
+        if !(lo..=hi).contains(&v) {
+            let reason = format!(
+                "is outside {} = [{lo}, {hi}]",
+                motor_key("drives.position-limit-rad", i)
+            );
+            return Err(ck.fail(&motor_key(key, i), v, &reason));
+        }
+    }
+    Ok(Some(psi))
+}
+
 fn validate_drives(
     ck: &Checker<'_>,
     d: &RawDrives,
@@ -916,6 +956,42 @@ mod tests {
         // the hand calculation.
         assert!((c.bus_load.fraction - 0.570_75).abs() < 1e-9);
         assert_eq!(c.bus_load.least_period_us, Some(1629));
+    }
+
+    #[test]
+    fn the_park_position_is_optional_and_checked_against_the_limits() {
+        let c = parse(SHIPPED).unwrap();
+        assert_eq!(
+            c.park_position_rad,
+            Some([
+                84.17688940166866,
+                -72.902743277821,
+                276.70606519811935,
+                88.21050598273176
+            ])
+        );
+        let line = SHIPPED
+            .lines()
+            .find(|l| l.starts_with("park-position-rad ="))
+            .unwrap();
+        let bare = with(line, "");
+        assert_eq!(parse(&bare).unwrap().park_position_rad, None);
+        let park = |v: &str| with(line, &format!("park-position-rad = {v}"));
+        assert_eq!(
+            err(&park("[1.0, 2.0, 3.0]")),
+            "rt-config/cell.toml: drives.park-position-rad = [1.0, 2.0, 3.0]: needs exactly four \
+             motor angles (psi_1L, psi_1R, psi_2L, psi_2R)"
+        );
+        assert_eq!(
+            err(&park("[0.0, 100.0, 200.0, 0.0]")),
+            "rt-config/cell.toml: drives.park-position-rad[1] (psi_1R) = 100: is outside \
+             drives.position-limit-rad[1] (psi_1R) = [-190, 70]"
+        );
+        assert_eq!(
+            err(&park("[0.0, 0.0, nan, 0.0]")),
+            "rt-config/cell.toml: drives.park-position-rad[2] (psi_2L) = NaN: must be a finite \
+             number"
+        );
     }
 
     #[test]
