@@ -3,7 +3,8 @@
 //! non-RT thread beside it (tables in, telemetry out), stops the drives, prints a summary.
 //!
 //! Threads (docs/rt.md): main (start-up, then waits, then shutdown), `pmc-rt` (SCHED_FIFO,
-//! pinned: the loop), `pmc-ipc` (normal priority: table server, telemetry publisher).
+//! pinned: the loop), `pmc-ipc` (normal priority: table server, telemetry publisher, control
+//! server: the operator's commands to the loop's control mailbox).
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -15,16 +16,16 @@ use pmc_config::{CellConfig, PmcConfig, Robot};
 use pmc_model::{Dynamics, ForwardKinematicsOptions, Kinematics};
 use pmc_rt::{CanBus, InterfaceName};
 use pmc_rt::{
-    Clock, CycleConfig, CycleState, HeartbeatSummary, LastSampleSink, LoopControl, LoopSummary,
-    MonotonicClock, StartupSettings, SwitchRefusal, TableOffer, TableOutcome, TableSender,
-    TelemetryConsumer, TelemetryDrainStats, TelemetrySink, TelemetrySinkError, drain_telemetry,
-    install_stop_signal_handlers, keep_current_thread_off, prepare_rt_thread, run_loop,
-    run_master_heartbeat, start_drives, stop_drives, stop_signal_flag, table_mailbox,
+    Clock, ControlSender, CycleConfig, CycleState, HeartbeatSummary, LastSampleSink, LoopControl,
+    LoopSummary, MonotonicClock, StartupSettings, SwitchRefusal, TableOffer, TableOutcome,
+    TableSender, TelemetryConsumer, TelemetryDrainStats, TelemetrySink, TelemetrySinkError,
+    drain_telemetry, install_stop_signal_handlers, keep_current_thread_off, prepare_rt_thread,
+    run_loop, run_master_heartbeat, start_drives, stop_drives, stop_signal_flag, table_mailbox,
     telemetry_queue,
 };
 use pmc_rt::{
-    IpcCleanup, TableRejectReason, TableReply, TableServer, TelemetryPublisher, TelemetrySample,
-    cell_name,
+    ControlServer, IpcCleanup, TableRejectReason, TableReply, TableServer, TelemetryPublisher,
+    TelemetrySample, cell_name, control_mailbox,
 };
 use pmc_table::read_file;
 use pmc_table::validate_for_cell;
@@ -49,7 +50,8 @@ pub struct ExecutorArgs {
     /// SocketCAN interface (default: the cell's `can.interface`).
     #[arg(long, value_name = "IF")]
     pub iface: Option<String>,
-    /// Run without the iceoryx2 services (no table server, no telemetry publisher).
+    /// Run without the iceoryx2 services (no table server, no telemetry publisher, no control
+    /// server: `pmc ctl` finds no executor).
     #[arg(long)]
     pub no_ipc: bool,
 }
@@ -137,12 +139,14 @@ pub(super) fn run(args: &ExecutorArgs) -> anyhow::Result<()> {
         pending = Some(Pending { seq, ..offer });
     }
     let cfg = CycleConfig::from_cell(&cell);
+    let (mut control_sender, control_receiver) = control_mailbox();
     let mut state = CycleState::new(
         cfg,
         started.position_counts,
         receiver,
         MonotonicClock.now_ns(),
     );
+    state.set_control(control_receiver);
     let psi = std::array::from_fn(|j| {
         cell.drives[j]
             .units
@@ -182,6 +186,7 @@ pub(super) fn run(args: &ExecutorArgs) -> anyhow::Result<()> {
                 }
                 let mut t = NonRt {
                     sender: &mut sender,
+                    control: &mut control_sender,
                     ipc,
                     cell: &cell,
                     model_hash,
@@ -311,6 +316,7 @@ impl Drop for SetOnDrop<'_> {
 struct Ipc {
     server: TableServer,
     telemetry: TelemetryPublisher,
+    control: ControlServer,
 }
 
 impl Ipc {
@@ -318,20 +324,28 @@ impl Ipc {
         let name = cell_name(cell);
         let server = TableServer::open(name)?;
         let telemetry = TelemetryPublisher::open(name)?;
+        let control = ControlServer::open(name)?;
         eprintln!(
-            "iceoryx2: serving {} and publishing {}",
+            "iceoryx2: serving {} and {}, publishing {}",
             server.service_name(),
+            control.service_name(),
             telemetry.service_name()
         );
-        let cleanup = server.cleanup();
-        if cleanup != IpcCleanup::default() {
-            eprintln!(
-                "iceoryx2: removed the resources of {} dead node(s) ({} could not be removed), \
-                 {} abandoned node folder(s) and {} unfinished tag(s)",
-                cleanup.removed, cleanup.failed, cleanup.abandoned, cleanup.unfinished_tags
-            );
+        // The first node cleans up; the control server's, made after it, finds what is left.
+        for cleanup in [server.cleanup(), control.cleanup()] {
+            if cleanup != IpcCleanup::default() {
+                eprintln!(
+                    "iceoryx2: removed the resources of {} dead node(s) ({} could not be \
+                     removed), {} abandoned node folder(s) and {} unfinished tag(s)",
+                    cleanup.removed, cleanup.failed, cleanup.abandoned, cleanup.unfinished_tags
+                );
+            }
         }
-        Ok(Self { server, telemetry })
+        Ok(Self {
+            server,
+            telemetry,
+            control,
+        })
     }
 }
 
@@ -378,9 +392,10 @@ impl Pending {
     }
 }
 
-/// The non-RT thread: telemetry out, tables in, replies.
+/// The non-RT thread: telemetry out, tables and the operator's commands in, replies.
 struct NonRt<'a> {
     sender: &'a mut TableSender,
+    control: &'a mut ControlSender,
     ipc: Option<Ipc>,
     cell: &'a CellConfig,
     model_hash: u64,
@@ -403,6 +418,8 @@ impl NonRt<'_> {
             self.drain(&mut consumer, &mut stats);
             drop(self.sender.take_returned()); // tables are freed here, never on the RT thread
             self.resolve(done);
+            // After the drain: a reply's state is the latest sample's.
+            self.serve_control(done);
             if done {
                 return stats;
             }
@@ -469,6 +486,25 @@ impl NonRt<'_> {
             _ => TableRejectReason::Busy,
         };
         self.reply(&p, Some(why));
+    }
+
+    /// The operator's commands: new ones relayed to the RT thread one at a time, answered once
+    /// it decided them (or after 1 s without a decision, or when it has ended). Each answer is
+    /// logged: `control: stop (request 0x..., pid N) accepted`.
+    fn serve_control(&mut self, rt_done: bool) {
+        let NonRt {
+            ipc, control, last, ..
+        } = self;
+        let Some(ipc) = ipc.as_mut() else {
+            return;
+        };
+        ipc.control.serve(
+            control,
+            MonotonicClock.now_ns(),
+            !rt_done,
+            last.as_ref(),
+            |e| eprintln!("control: {e}"),
+        );
     }
 
     fn reply(&mut self, p: &Pending, rejected: Option<TableRejectReason>) {

@@ -2,6 +2,7 @@
 //! library and formats the result; file output lives here, at the edge.
 
 mod bench;
+mod ctl;
 mod drive_sim;
 mod executor;
 mod monitor;
@@ -64,6 +65,8 @@ pub enum Command {
     Table(table_cmd::TableArgs),
     /// Hand a .pmct table to the running executor over iceoryx2.
     Publish(publish::PublishArgs),
+    /// Command the running executor: stop, resume, stop-at-cycle-end, override K.
+    Ctl(ctl::CtlArgs),
     /// Run the real-time executor: stream a table's setpoints to the drives over CAN.
     Executor(executor::ExecutorArgs),
     /// Simulate the four CiA 402 drives on a CAN bus.
@@ -100,6 +103,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Table1(args) => table1::run(&args),
         Command::Table(args) => table_cmd::run(&args),
         Command::Publish(args) => publish::run(&args),
+        Command::Ctl(args) => ctl::run(&args),
         Command::Executor(args) => executor::run(&args),
         Command::DriveSim(args) => drive_sim::run(&args),
         Command::Monitor(args) => monitor::run(&args),

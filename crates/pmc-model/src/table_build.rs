@@ -40,7 +40,7 @@ pub enum TableBuildError {
         period_s: f64,
     },
     /// The planner's method has no code in the file format.
-    #[error("method {name:?} has no code in table format v1 (none, heuristic, optimal, smooth)")]
+    #[error("method {name:?} has no code in the table format (none, heuristic, optimal, smooth)")]
     UnknownMethod {
         /// The planner's name of the method.
         name: &'static str,

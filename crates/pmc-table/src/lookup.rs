@@ -127,14 +127,9 @@ impl LookupTable {
     /// table without path data. O(1), no allocation, no panic.
     pub fn path_terms_at(&self, t_s: f64) -> Option<PathTerms> {
         let path = self.path()?;
-        let (h, kind) = (&self.header, self.kind);
-        Some(pmc_proto::table::path_terms_at(
-            h,
-            kind,
-            &self.records,
-            path,
-            t_s,
-        ))
+        let (header, records) = (&self.header, &self.records);
+        let terms = pmc_proto::table::path_terms_at(header, self.kind, records, path, t_s);
+        Some(terms)
     }
 }
 
