@@ -10,6 +10,7 @@ use ratatui::widgets::{Axis, Block, Chart, Dataset, Gauge, GraphType, Paragraph}
 
 use super::state::{MonitorState, method_name};
 use pmc_model::MOTOR_NAMES;
+use pmc_rt::{TelemetrySample, path_state_name};
 
 /// Colour of a motor in the warning state, and of the status line then.
 const WARN: Color = Color::Red;
@@ -18,7 +19,7 @@ const OK: Color = Color::Green;
 /// Draws the whole monitor: header, one panel per motor, the tau_max plot, the status line.
 pub fn render(frame: &mut Frame, state: &MonitorState) {
     let [header, motors, plot, status] = Layout::vertical([
-        Constraint::Length(2),
+        Constraint::Length(3),
         Constraint::Length(4 * 4),
         Constraint::Min(5),
         Constraint::Length(1),
@@ -61,11 +62,31 @@ fn render_header(frame: &mut Frame, area: Rect, state: &MonitorState) {
                     state.missed_samples(),
                     s.telemetry_dropped
                 )),
+                speed_line(s),
             ]
         }
         None => vec![Line::from(state.service().to_string())],
     };
     frame.render_widget(Paragraph::new(lines), area);
+}
+
+/// The operator's speed: the override K (`pmc ctl override K`), the rate the table's time runs
+/// at now, and where the playback is along the path; yellow off the schedule.
+fn speed_line(s: &TelemetrySample) -> Line<'static> {
+    let path = path_state_name(s.path_state);
+    let style = if s.path_state == pmc_proto::telemetry::PATH_ON_SCHEDULE {
+        Style::new()
+    } else {
+        Style::new().fg(Color::Yellow)
+    };
+    Line::from(vec![
+        Span::raw(format!(
+            "speed override K {:.2} | rate {:.2} x real time | path ",
+            s.speed_override, s.speed_rate
+        )),
+        Span::styled(path.to_string(), style),
+        Span::raw(format!(" | s {:.4}", s.path_s)),
+    ])
 }
 
 fn render_motor(frame: &mut Frame, area: Rect, state: &MonitorState, j: usize) {
@@ -200,4 +221,84 @@ fn render_status(frame: &mut Frame, area: Rect, state: &MonitorState) {
     };
     let line = Line::from(vec![Span::styled(text, style), Span::raw("  (q quits)")]);
     frame.render_widget(Paragraph::new(line), area);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pmc_config::CellConfig;
+    use ratatui::Terminal;
+    use ratatui::backend::TestBackend;
+
+    fn cell() -> CellConfig {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("rt-config/cell.toml");
+        CellConfig::load(&path).unwrap()
+    }
+
+    fn draw(state: &MonitorState) -> (String, ratatui::buffer::Buffer) {
+        let mut terminal = Terminal::new(TestBackend::new(140, 40)).unwrap();
+        terminal.draw(|f| render(f, state)).unwrap();
+        let buf = terminal.backend().buffer().clone();
+        let text = (0..buf.area.height)
+            .map(|y| {
+                (0..buf.area.width)
+                    .map(|x| buf[(x, y)].symbol())
+                    .collect::<String>()
+            })
+            .collect::<Vec<_>>()
+            .join("\n");
+        (text, buf)
+    }
+
+    #[test]
+    fn the_header_shows_the_override_the_rate_and_the_path_state_by_name() {
+        let mut state = MonitorState::new(&cell(), "pmc/x/telemetry");
+        state.push(&TelemetrySample {
+            tick: 1,
+            table_id: 7,
+            speed_override: 0.5,
+            speed_rate: 0.25,
+            path_state: pmc_proto::telemetry::PATH_OVERRIDE_RAMP,
+            path_s: 0.125,
+            peak_torque_nm: [3.8; 4],
+            ..TelemetrySample::default()
+        });
+        let (text, buf) = draw(&state);
+        let line = "speed override K 0.50 | rate 0.25 x real time | path override ramp | s 0.1250";
+        assert!(text.contains(line), "{text}");
+        let row: u16 = text.lines().position(|l| l.contains(line)).unwrap() as u16;
+        let x = text
+            .lines()
+            .nth(row.into())
+            .unwrap()
+            .find("override ramp")
+            .unwrap() as u16;
+        assert_eq!(buf[(x, row)].fg, Color::Yellow);
+        for (code, name) in [
+            (pmc_proto::telemetry::PATH_ON_SCHEDULE, "on schedule"),
+            (pmc_proto::telemetry::PATH_STOPPING, "stopping"),
+            (pmc_proto::telemetry::PATH_STOPPED, "stopped on path"),
+            (pmc_proto::telemetry::PATH_RESUMING, "resuming"),
+            (
+                pmc_proto::telemetry::PATH_STOP_AT_CYCLE_END,
+                "stop at cycle end",
+            ),
+            (pmc_proto::telemetry::PATH_MOTION_DONE, "motion done"),
+        ] {
+            let mut state = MonitorState::new(&cell(), "pmc/x/telemetry");
+            state.push(&TelemetrySample {
+                path_state: code,
+                speed_override: 1.0,
+                speed_rate: 1.0,
+                ..TelemetrySample::default()
+            });
+            let (text, _) = draw(&state);
+            assert!(
+                text.contains(&format!("rate 1.00 x real time | path {name} |")),
+                "{name}: {text}"
+            );
+        }
+        // Every motor panel still fits below the three header lines.
+        assert!(text.contains("psi_2R"), "{text}");
+    }
 }
