@@ -11,10 +11,11 @@ use std::path::Path;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use peppermill::{
-    CanFrame, CellConfig, CycleConfig, CycleInput, CycleState, FLAG_TABLE_ACTIVE, Heartbeat,
-    Method, NmtState, NodeId, Phase, PlanRequest, PmcConfig, TableOffer, Tpdo1, plan_adept,
-    table_from_plan, table_mailbox,
+    CanFrame, CellConfig, ControlCommand, CycleConfig, CycleInput, CycleState, FLAG_TABLE_ACTIVE,
+    Heartbeat, Method, NmtState, NodeId, Phase, PlanRequest, PmcConfig, TableOffer, Tpdo1,
+    control_mailbox, plan_adept, table_from_plan, table_mailbox,
 };
+use pmc_proto::telemetry::PATH_OVERRIDE_RAMP;
 
 fn root() -> &'static Path {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -76,8 +77,14 @@ fn cycle_step(c: &mut Criterion) {
     let first = table.records()[0].psi;
     let counts: [i32; 4] = std::array::from_fn(|j| cfg.units[j].rad_to_counts(first[j]).unwrap());
     let (mut tx, rx) = table_mailbox();
-    tx.offer(TableOffer::new(table)).unwrap();
+    tx.offer(TableOffer::new(table.clone())).unwrap();
     let mut state = CycleState::new(cfg, counts, rx, 0);
+    // The same table re-timed: a second loop whose override keeps changing.
+    let (mut tx2, rx2) = table_mailbox();
+    tx2.offer(TableOffer::new(table)).unwrap();
+    let mut retimed = CycleState::new(cfg, counts, rx2, 0);
+    let (mut ctl, control) = control_mailbox();
+    retimed.set_control(control);
     let plain = frames(cfg.node_ids, counts, false);
     let with_hb = frames(cfg.node_ids, counts, true);
     let input = |tick: u64| CycleInput {
@@ -96,6 +103,12 @@ fn cycle_step(c: &mut Criterion) {
     }
     assert_eq!(state.phase(), Phase::Running);
     assert_eq!(state.telemetry().table_id, 1, "the table is streamed");
+    for t in 0..tick {
+        retimed.step(&input(t));
+    }
+    assert_eq!(retimed.telemetry().table_id, 1);
+    let mut tick2 = tick;
+    let start2 = tick2;
 
     let mut g = c.benchmark_group("cycle_step");
     g.bench_function(
@@ -108,10 +121,33 @@ fn cycle_step(c: &mut Criterion) {
             })
         },
     );
+    // Re-timed: the override toggles between 0.5 and 1 every 150 ticks (0.3 s), so the rate is
+    // ramping (the path terms, the torque scaling) most of the time.
+    let mut ramping = 0u64;
+    g.bench_function(
+        format!("retimed_adept_1hz_heuristic_{n_records}_samples"),
+        |b| {
+            b.iter(|| {
+                if tick2 % 150 == 0 {
+                    let k = if (tick2 / 150) % 2 == 0 { 0.5 } else { 1.0 };
+                    ctl.send(ControlCommand::Override(k));
+                }
+                black_box(retimed.step(black_box(&input(tick2))));
+                if retimed.telemetry().path_state == PATH_OVERRIDE_RAMP {
+                    ramping += 1;
+                }
+                tick2 += 1;
+            })
+        },
+    );
     g.finish();
     // Still streaming after all those ticks: nothing faulted the cell on the way.
     assert_eq!(state.phase(), Phase::Running);
     assert_eq!(state.stop_reason(), None);
+    assert_eq!(retimed.phase(), Phase::Running);
+    let ran = tick2 - start2;
+    assert!(ramping * 2 > ran, "ramping in {ramping} of {ran} ticks");
+    eprintln!("retimed: ramping in {ramping} of {ran} ticks");
 }
 
 criterion_group!(benches, cycle_step);
