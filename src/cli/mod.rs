@@ -14,6 +14,7 @@ mod replay;
 mod report;
 mod table1;
 mod table_cmd;
+mod transfer;
 
 use std::path::PathBuf;
 
@@ -79,6 +80,11 @@ pub enum Command {
     Record(record::RecordArgs),
     /// Turn an MCAP recording into SVG plots and a summary.
     Report(report::ReportArgs),
+    /// Move the robot to a table's start pose (a time-optimal one-shot motion), then start the
+    /// table.
+    MoveToStart(transfer::MoveToStartArgs),
+    /// Move the robot to its park pose (a time-optimal one-shot motion).
+    Park(transfer::ParkArgs),
     /// Benchmarks: `pmc bench rt` (executor wake-up latency against cyclictest, telemetry latency).
     Bench(bench::BenchArgs),
 }
@@ -110,6 +116,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Replay(args) => replay::run(&args),
         Command::Record(args) => record::run(&args),
         Command::Report(args) => report::run(&args),
+        Command::MoveToStart(args) => transfer::run_move_to_start(&args),
+        Command::Park(args) => transfer::run_park(&args),
         Command::Bench(args) => bench::run(&args),
     }
 }
