@@ -169,6 +169,9 @@ pub struct Transfer {
     pub bound_scale: f64,
     /// TOPP-RA passes made (1 unless the bound was lowered).
     pub passes: u32,
+    /// The timing of `s` along the line the table samples: one leg, constant acceleration on
+    /// each of the [`TRANSFER_GRID_INTERVALS`] intervals of `s` (bang-bang).
+    pub schedule: Schedule,
 }
 
 /// One end of a transfer.
@@ -683,6 +686,7 @@ pub fn plan_transfer(
                 speed_use: checked.speed_use,
                 bound_scale: scale,
                 passes,
+                schedule,
             });
         }
         scale *= (1.0 - RETRY_MARGIN) / checked.torque_use;
@@ -1008,6 +1012,71 @@ mod tests {
             pmc_table::validate_for_cell(table, &cell, cfg.robot.model_hash()),
             Ok(())
         );
+    }
+
+    /// The largest |setpoint - motion| over 16 instants per table interval: `psi` (rad),
+    /// `psi_dot` (rad/s), `tau_ff` against the full inverse dynamics (N m).
+    fn interpolation_error(cfg: &pmc_config::PmcConfig, tr: &Transfer) -> [f64; 3] {
+        let table = &tr.table;
+        let recs = table.records();
+        let (from, to) = (recs[0].psi, recs[recs.len() - 1].psi);
+        let d: MotorVector = std::array::from_fn(|j| to[j] - from[j]);
+        let fine = 16 * (recs.len() - 1);
+        let mut e = [0.0f64; 3];
+        let mut guess = ForwardKinematicsOptions::default().guess;
+        for i in 0..=fine {
+            let t = tr.duration_s * i as f64 / fine as f64;
+            let st = tr.schedule.state_at(t);
+            let (s, sd) = if i == fine { (1.0, 0.0) } else { (st.s, st.sd) };
+            let psi: MotorVector = std::array::from_fn(|j| from[j] + s * d[j]);
+            let psi_dot = d.map(|v| v * sd);
+            let opts = ForwardKinematicsOptions {
+                guess,
+                ..ForwardKinematicsOptions::default()
+            };
+            let x = cfg.robot.forward_kinematics(&psi, &opts).unwrap();
+            guess = x;
+            let rest = cfg.robot.motor_equations(&x, &[0.0; 4]).unwrap();
+            let x_dot = rest.pose_velocity(&psi_dot).unwrap();
+            let moving = cfg.robot.motor_equations(&x, &x_dot).unwrap();
+            let x_ddot = moving.pose_acceleration(&d.map(|v| v * st.sdd)).unwrap();
+            let tau = cfg.robot.inverse_dynamics(&x, &x_dot, &x_ddot).unwrap();
+            let sp = table.setpoint_at(t);
+            for j in 0..4 {
+                e[0] = e[0].max((sp.psi[j] - psi[j]).abs());
+                e[1] = e[1].max((sp.psi_dot[j] - psi_dot[j]).abs());
+                e[2] = e[2].max((sp.tau_ff[j] - tau[j]).abs());
+            }
+        }
+        e
+    }
+
+    #[test]
+    fn the_tables_interpolation_follows_the_motion_between_samples() {
+        let (cfg, limits) = limits();
+        let to = adept_start(&cfg);
+        let cycle = adept_cycle(&cfg.adept, 1.0);
+        let place = cfg
+            .robot
+            .inverse_kinematics(&cycle.legs[0].path.point(1.0).x)
+            .unwrap();
+        for (name, from) in [("0.3 rad", to.map(|v| v + 0.3)), ("place", place)] {
+            let tr = plan_transfer(&cfg.robot, &limits, from, to, PERIOD_S, 1).unwrap();
+            let [psi, psi_dot, tau] = interpolation_error(&cfg, &tr);
+            let v = amax(&tr.speed_bound_rad_s);
+            println!(
+                "{name} -> Adept start: setpoint vs motion between samples: psi {psi:.2e} rad, \
+                 psi_dot {psi_dot:.2e} rad/s, tau_ff {tau:.3} N m (bound {:.2} N m)",
+                tr.torque_bound_nm[0]
+            );
+            // The bang-bang torque jumps inside an interval, which a linear tau_ff cannot follow;
+            // the Hermite position and speed follow the C1 motion closely.
+            assert!(psi < 1e-3, "{name}: psi error {psi:e} rad");
+            assert!(
+                psi_dot < 0.02 * v,
+                "{name}: psi_dot error {psi_dot:e} rad/s"
+            );
+        }
     }
 
     #[test]
