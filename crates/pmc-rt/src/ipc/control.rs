@@ -148,7 +148,8 @@ pub enum ControlAnswer {
     },
     /// The RT loop did not decide in time.
     NoAnswer {
-        /// How long the executor waited (ms).
+        /// How long the executor waited (ms): its limit when it gave up, or the wait until the
+        /// loop ended.
         waited_ms: u64,
         /// Whether the RT loop took the command (then it may still act on it) or the executor
         /// withdrew it (then it never will).

@@ -452,7 +452,7 @@ impl Relay {
                 if sender.withdraw(f.seq) {
                     if rt_running {
                         ControlAnswer::NoAnswer {
-                            waited_ms,
+                            waited_ms: CONTROL_DECISION_TIMEOUT_MS,
                             taken: false,
                         }
                     } else {
@@ -465,7 +465,11 @@ impl Relay {
                 }
             } else if f.taken && (!rt_running || waited_ns >= 2 * DECISION_TIMEOUT_NS) {
                 ControlAnswer::NoAnswer {
-                    waited_ms,
+                    waited_ms: if rt_running {
+                        2 * CONTROL_DECISION_TIMEOUT_MS
+                    } else {
+                        waited_ms
+                    },
                     taken: true,
                 }
             } else {
