@@ -7,7 +7,9 @@
 //! real `pmc publish` and `pmc monitor` through `setpriv`: both are refused with the reason, and
 //! no request reaches the server. Then a re-exec of this binary as that user bypasses pmc's own
 //! check and talks to iceoryx2 and to the shared memory directly: the kernel refuses it too.
-//! Finally the cell's user publishes the same table and it is accepted.
+//! Finally the cell's user publishes the same table and it is accepted. The control service
+//! (`pmc ctl`) is held to the same rule: the intruder's command is refused before it is sent,
+//! the cell's user's is accepted.
 //!
 //! Needs root (to create the user and to switch to it); fails loudly otherwise. Leaves no file
 //! behind: the scratch directory is removed, and the intruder never gets to create anything in
@@ -21,8 +23,9 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use peppermill::{
-    LookupTable, PmcConfig, TableHeader, TableMethod, TableRecord, TableReply, TableServer,
-    TelemetryPublisher, ipc_root_dir, write_file,
+    ControlCommand, ControlOutcome, ControlServer, LookupTable, PmcConfig, TableHeader,
+    TableMethod, TableRecord, TableReply, TableServer, TelemetryPublisher, control_mailbox,
+    ipc_root_dir, write_file,
 };
 
 const PMC: &str = env!("CARGO_BIN_EXE_pmc");
@@ -322,6 +325,75 @@ fn another_user_is_refused_and_the_cells_user_is_accepted() {
             "pmc/{name}/table: table 0x000000005ec00001 from {} accepted by the executor",
             table_path.display()
         )),
+        "{t}"
+    );
+}
+
+#[test]
+fn another_user_cannot_send_control_commands_and_the_cells_user_can() {
+    require_root();
+    let uid = intruder_uid();
+    let name = cell("ctl");
+    let scratch = Scratch::new("ctl");
+    let (_, cell_path, _) = files(&scratch.0, &name);
+    let mut server = ControlServer::open(&name).unwrap();
+    let (mut sender, mut receiver) = control_mailbox();
+    let ctl = |cmd: &mut Command| {
+        cmd.args(["ctl", "--cell"])
+            .arg(&cell_path)
+            .arg("stop")
+            .current_dir(&scratch.0)
+            .env_remove("RUST_BACKTRACE")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+    };
+
+    // 1. pmc ctl as another user: refused with the reason (exit 2, it never connected);
+    //    nothing reaches the server or the RT thread's mailbox.
+    let mut cmd = as_intruder(PMC);
+    ctl(&mut cmd);
+    let mut child = cmd.spawn().unwrap();
+    let start = Instant::now();
+    let mut events = 0;
+    while child.try_wait().unwrap().is_none() {
+        server.serve(&mut sender, 0, true, None, |_| events += 1);
+        assert_eq!(receiver.poll(), None, "a command reached the RT thread");
+        assert!(start.elapsed() < SAFETY, "the child did not end");
+        thread::sleep(Duration::from_millis(1));
+    }
+    server.serve(&mut sender, 0, true, None, |_| events += 1);
+    assert_eq!(
+        (events, server.pending()),
+        (0, 0),
+        "a request reached the executor"
+    );
+    assert_eq!(receiver.poll(), None, "a command reached the RT thread");
+    let out = child.wait_with_output().unwrap();
+    assert_refused_with_reason(&out, uid, "pmc ctl");
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+
+    // 2. The cell's user: the same command is accepted.
+    let mut cmd = Command::new(PMC);
+    ctl(&mut cmd);
+    let mut child = cmd.spawn().unwrap();
+    let start = Instant::now();
+    let mut taken = Vec::new();
+    while child.try_wait().unwrap().is_none() {
+        if let Some((seq, command)) = receiver.poll() {
+            taken.push(command);
+            receiver.report(seq, ControlOutcome::Accepted);
+        }
+        let now_ns = start.elapsed().as_nanos() as u64;
+        server.serve(&mut sender, now_ns, true, None, |_| {});
+        assert!(start.elapsed() < SAFETY, "the child did not end");
+        thread::sleep(Duration::from_millis(1));
+    }
+    let out = child.wait_with_output().unwrap();
+    let t = text(&out);
+    assert!(out.status.success(), "{t}");
+    assert_eq!(taken, [ControlCommand::Stop]);
+    assert!(
+        t.contains(&format!("pmc/{name}/control: stop: accepted")),
         "{t}"
     );
 }
