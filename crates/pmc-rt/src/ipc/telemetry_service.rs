@@ -64,6 +64,11 @@ const _: () = {
     assert!(offset_of!(TelemetrySample, deadline_misses) == 264);
     assert!(offset_of!(TelemetrySample, drive_state) == 320);
     assert!(offset_of!(TelemetrySample, frequency_hz) == 336);
+    assert!(offset_of!(TelemetrySample, path_state) == 329);
+    assert!(offset_of!(TelemetrySample, table_kind) == 330);
+    assert!(offset_of!(TelemetrySample, speed_rate) == 344);
+    assert!(offset_of!(TelemetrySample, speed_override) == 352);
+    assert!(offset_of!(TelemetrySample, path_s) == 360);
     assert!(size_of::<TelemetryPayload>() == size_of::<TelemetrySample>());
 };
 
