@@ -12,7 +12,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, anyhow, bail};
 
 use pmc_config::{CellConfig, PmcConfig};
-use pmc_model::{MOTOR_NAMES, MotorVector, Transfer, TransferError, TransferLimits, plan_transfer};
+use pmc_model::{
+    MOTOR_NAMES, MotorVector, SAME_POSE_TOLERANCE_RAD, Transfer, TransferError, TransferLimits,
+    plan_transfer,
+};
 use pmc_proto::telemetry::{PATH_MOTION_DONE, PATH_ON_SCHEDULE, PATH_STOPPED};
 use pmc_rt::cell_name;
 use pmc_rt::{FLAG_FAULT, FLAG_QUICK_STOP, InterfaceName, TelemetrySample, TelemetrySubscriber};
@@ -181,11 +184,12 @@ impl Setup {
         };
         let limits = TransferLimits::from_cell(&self.cell, &self.cfg.workspace);
         let period_s = f64::from(self.cell.rt.period_us) * 1e-6 / TRANSFER_TABLE_OVERSAMPLING;
-        let transfer = match plan_transfer(&self.cfg.robot, &limits, from, to, period_s, 0) {
+        let mut transfer = match plan_transfer(&self.cfg.robot, &limits, from, to, period_s, 0) {
             Ok(t) => t,
             Err(TransferError::AlreadyThere { .. }) => {
                 println!(
-                    "already at {what}: every motor within 1e-9 rad of {}; no transfer",
+                    "already at {what}: every motor within {SAME_POSE_TOLERANCE_RAD:e} rad of {}; \
+                     no transfer",
                     angles(&to)
                 );
                 return Ok(None);
@@ -196,10 +200,7 @@ impl Setup {
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_secs());
         let id = transfer.table.derive_table_id(created);
-        let transfer = Transfer {
-            table: transfer.table.clone().with_table_id(id),
-            ..transfer
-        };
+        transfer.table = transfer.table.with_table_id(id);
         let table = &transfer.table;
         let model_hash = self.cfg.robot.model_hash();
         validate_for_cell(table, &self.cell, model_hash).map_err(|reason| {
@@ -283,7 +284,10 @@ fn summary(
     )
 }
 
-/// The commanded pose of the executor, read from its telemetry: it must be at rest.
+/// The commanded pose of the executor, read from its telemetry: it must be at rest. The first
+/// sample that holds still is taken; until one does (for [`TELEMETRY_WAIT`]), the newest is
+/// judged, so a pose read in the tick the cell came to rest, while the drives still report the
+/// period before, does not refuse a motion that a moment later is fine.
 fn current_pose(cell: &CellConfig) -> anyhow::Result<MotorVector> {
     let mut sub = TelemetrySubscriber::open(cell_name(cell))
         .context("cannot subscribe to the executor's telemetry")?;
@@ -291,10 +295,10 @@ fn current_pose(cell: &CellConfig) -> anyhow::Result<MotorVector> {
     let mut last = None;
     while started.elapsed() < TELEMETRY_WAIT {
         while let Some(s) = sub.try_recv() {
+            if let Ok(psi) = pose_at_rest(&s) {
+                return Ok(psi);
+            }
             last = Some(s);
-        }
-        if last.is_some() {
-            break;
         }
         std::thread::sleep(TELEMETRY_POLL);
     }
