@@ -236,9 +236,10 @@ fn a_one_megabyte_table_crosses_intact() {
         samples: 600,
     };
     let plan = plan_adept(cfg, req).unwrap();
-    // 10 000 samples at 0.1 ms: 1 040 068 bytes in one shared-memory sample.
-    let big = table_from_plan(&plan, &cfg.robot, 1e-4, 7).unwrap();
-    assert_eq!(encode(&big).len(), 1_040_068);
+    // 4000 samples at 0.25 ms, format v2 (256-byte records): 1 024 068 bytes in one
+    // shared-memory sample.
+    let big = table_from_plan(&plan, &cfg.robot, 2.5e-4, 7).unwrap();
+    assert_eq!(encode(&big).len(), 68 + 256 * 4000);
     let files = Files::with_table(&name, &big);
     let mut server = TableServer::open(&name).unwrap();
     let child = Reaper(Some(publish_cmd(&files, 30_000).spawn().unwrap()));
