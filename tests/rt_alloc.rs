@@ -11,10 +11,11 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use peppermill::{
-    CanFrame, CanIoError, CanMessage, CanPort, CellConfig, Cia402State, Clock, CycleConfig,
-    CycleInput, CycleState, Heartbeat, LookupTable, LoopControl, ManualClock, NmtState, NodeId,
-    ControlCommand, PathRecord, Phase, StopReason, TableHeader, TableKind, control_mailbox, TableMethod, TableOffer, TableOutcome, TableRecord,
-    TelemetryConsumer, Tpdo1, decode_frame, run_loop, table_mailbox, telemetry_queue,
+    CanFrame, CanIoError, CanMessage, CanPort, CellConfig, Cia402State, Clock, ControlCommand,
+    CycleConfig, CycleInput, CycleState, Heartbeat, LookupTable, LoopControl, ManualClock,
+    NmtState, NodeId, PathRecord, Phase, StopReason, TableHeader, TableKind, TableMethod,
+    TableOffer, TableOutcome, TableRecord, TelemetryConsumer, Tpdo1, control_mailbox, decode_frame,
+    run_loop, table_mailbox, telemetry_queue,
 };
 
 thread_local! {
@@ -414,7 +415,8 @@ fn stops_resumes_and_override_changes_allocate_nothing() {
         TableOffer::new(table_v2(2, START, 0.1, 60)),
     ];
     let mut returned: Vec<Box<TableOffer>> = Vec::with_capacity(8);
-    tx.offer(TableOffer::new(table_v2(1, START, 0.5, 200))).unwrap();
+    tx.offer(TableOffer::new(table_v2(1, START, 0.5, 200)))
+        .unwrap();
     let commands = [
         (500, ControlCommand::Override(0.5)),
         (1_500, ControlCommand::Stop),
