@@ -540,7 +540,7 @@ fn table_inspect_summarises_a_valid_table_and_names_what_is_wrong_with_a_bad_one
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stderr}");
     let expected_head = format!(
-        "{}: valid .pmct v1 table, 52068 bytes\nmethod         heuristic\nfrequency      1 Hz\n",
+        "{}: valid .pmct v2 cycle table, 128068 bytes\nmethod         heuristic\nfrequency      1 Hz\n",
         files.table.display()
     );
     assert!(stdout.starts_with(&expected_head), "{stdout}");

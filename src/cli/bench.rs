@@ -468,9 +468,7 @@ fn bench_table(
 }
 
 fn with_table_id(table: &LookupTable, id: u64) -> anyhow::Result<LookupTable> {
-    let mut header = *table.header();
-    header.table_id = id;
-    Ok(LookupTable::new(header, table.records().to_vec())?)
+    Ok(table.clone().with_table_id(id))
 }
 
 fn add_summary(total: &mut LoopSummary, s: &LoopSummary) {

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use pmc_table::{encoded_table_len, read_file};
+use pmc_table::read_file;
 
 /// Arguments of `pmc table`.
 #[derive(Debug, Clone, clap::Args)]
@@ -30,8 +30,13 @@ pub(super) fn run(args: &TableArgs) -> anyhow::Result<()> {
             // The error names the file, the field and the value; main prints it and exits 1.
             let table = read_file(file)?;
             let summary = table.summary();
-            let len = encoded_table_len(summary.sample_count);
-            println!("{}: valid .pmct v1 table, {len} bytes", file.display());
+            println!(
+                "{}: valid .pmct v{} {} table, {} bytes",
+                file.display(),
+                summary.format_version,
+                summary.kind,
+                summary.encoded_len
+            );
             print!("{summary}");
             Ok(())
         }
