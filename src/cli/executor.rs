@@ -594,6 +594,13 @@ fn print_summary(s: &LoopSummary, t: &TelemetryDrainStats) {
         "  tables           {} switched in, {} refused",
         c.tables_switched, c.tables_refused
     );
+    match s.path_stop_reason {
+        Some(r) => println!(
+            "  path stops       {} (controlled, on the path; the first: {r}); {} operator commands",
+            c.path_stops, c.commands
+        ),
+        None => println!("  path stops       0; {} operator commands", c.commands),
+    }
     println!("  CAN errors       {}", s.can_errors);
     println!(
         "  tx failed        {} cycles with frames not sent (at most {} in a row)",

@@ -15,7 +15,9 @@ use crate::can::{CanFrame, CanIoError, encode_sync};
 use crate::config::CellRt;
 
 use super::clock::Clock;
-use super::cycle::{CycleCounters, CycleInput, CycleState, Phase, StopReason, TX_FRAMES, TxReport};
+use super::cycle::{
+    CycleCounters, CycleInput, CycleState, PathStopReason, Phase, StopReason, TX_FRAMES, TxReport,
+};
 use super::deadline::DeadlineTimer;
 use super::os::{self, OsError};
 use super::port::CanPort;
@@ -69,6 +71,8 @@ pub struct LoopSummary {
     pub counters: CycleCounters,
     /// Why the loop stopped the drives.
     pub stop_reason: Option<StopReason>,
+    /// The first controlled stop on the path and why (the operator, or a fault's reaction).
+    pub path_stop_reason: Option<PathStopReason>,
     /// The phase it ended in ([`Phase::Done`] unless the caller stopped it early).
     pub final_phase: Phase,
 }
@@ -90,6 +94,7 @@ impl Default for LoopSummary {
             telemetry_dropped: 0,
             counters: CycleCounters::default(),
             stop_reason: None,
+            path_stop_reason: None,
             final_phase: Phase::Enabling,
         }
     }
@@ -177,6 +182,7 @@ pub fn run_loop<C: Clock, P: CanPort>(
     s.deadline_misses = timer.missed();
     s.counters = *state.counters();
     s.stop_reason = state.stop_reason();
+    s.path_stop_reason = state.path_stop_reason();
     s.final_phase = state.phase();
     s
 }
