@@ -14,6 +14,7 @@ use anyhow::{Context, anyhow};
 
 use pmc_config::{CellConfig, PmcConfig, Robot};
 use pmc_model::{Dynamics, ForwardKinematicsOptions, Kinematics};
+use pmc_proto::telemetry::{PATH_STOPPED, PATH_STOPPING};
 use pmc_rt::{CanBus, InterfaceName};
 use pmc_rt::{
     Clock, ControlSender, CycleConfig, CycleState, HeartbeatSummary, LastSampleSink, LoopControl,
@@ -193,6 +194,7 @@ pub(super) fn run(args: &ExecutorArgs) -> anyhow::Result<()> {
                     pending,
                     last: None,
                     active_cycle_s: 0.0,
+                    stops: StopLog::new(f64::from(cell.rt.period_us) / 1e6),
                 };
                 t.run(consumer, &rt_done)
             })
@@ -354,11 +356,15 @@ struct Tap<'a> {
     inner: Option<&'a mut TelemetryPublisher>,
     last: &'a mut Option<TelemetrySample>,
     fallback: LastSampleSink,
+    stops: &'a mut StopLog,
 }
 
 impl TelemetrySink for Tap<'_> {
     fn publish(&mut self, sample: &TelemetrySample) -> Result<(), TelemetrySinkError> {
         *self.last = Some(*sample);
+        if let Some(line) = self.stops.observe(sample) {
+            eprintln!("{line}");
+        }
         match self.inner.as_deref_mut() {
             Some(p) => TelemetrySink::publish(p, sample),
             None => self.fallback.publish(sample),
@@ -402,6 +408,64 @@ struct NonRt<'a> {
     pending: Option<Pending>,
     last: Option<TelemetrySample>,
     active_cycle_s: f64,
+    stops: StopLog,
+}
+
+/// The controlled stops on the path as the telemetry shows them: the tick and path parameter
+/// where one began, for the line that reports its time and distance once at rest.
+#[derive(Debug, Default)]
+struct StopLog {
+    period_s: f64,
+    /// Tick, path parameter and table time where the stop began.
+    began: Option<(u64, f64, f64)>,
+}
+
+impl StopLog {
+    fn new(period_s: f64) -> Self {
+        Self {
+            period_s,
+            began: None,
+        }
+    }
+
+    /// The line to log for `s`, if it begins or ends a stop on the path.
+    fn observe(&mut self, s: &TelemetrySample) -> Option<String> {
+        match (self.began, s.path_state) {
+            (None, PATH_STOPPING) => {
+                self.began = Some((s.tick, s.path_s, s.t_cycle_s));
+                Some(format!(
+                    "path: stopping on the path of table {:#x} at s = {:.6} (table time {:.4} s, \
+                     rate {})",
+                    s.table_id, s.path_s, s.t_cycle_s, s.speed_rate
+                ))
+            }
+            (Some((tick, s0, t0)), PATH_STOPPED) => {
+                self.began = None;
+                let ticks = s.tick.saturating_sub(tick);
+                // Table time covered, across a cycle boundary too.
+                let cycle = if s.frequency_hz > 0.0 {
+                    1.0 / s.frequency_hz
+                } else {
+                    f64::INFINITY
+                };
+                let covered = (s.t_cycle_s - t0).rem_euclid(cycle);
+                Some(format!(
+                    "path: stopped on the path in {ticks} periods ({:.3} s), over {covered:.4} s \
+                     of the table's time (path parameter {s0:.6} to {:.6}); holding with the \
+                     static torque",
+                    ticks as f64 * self.period_s,
+                    s.path_s
+                ))
+            }
+            (Some(_), PATH_STOPPING) => None,
+            (Some(_), _) => {
+                // Resumed (or switched) before rest.
+                self.began = None;
+                None
+            }
+            _ => None,
+        }
+    }
 }
 
 impl NonRt<'_> {
@@ -433,6 +497,7 @@ impl NonRt<'_> {
             inner: self.ipc.as_mut().map(|i| &mut i.telemetry),
             last: &mut self.last,
             fallback: LastSampleSink::default(),
+            stops: &mut self.stops,
         };
         drain_telemetry(consumer, &mut tap, stats);
     }
@@ -608,5 +673,40 @@ fn print_summary(s: &LoopSummary, t: &TelemetryDrainStats) {
     );
     if let Some(e) = &t.first_error {
         println!("  first telemetry publish error: {e}");
+    }
+}
+
+#[cfg(test)]
+mod stop_log_tests {
+    use super::*;
+
+    fn sample(tick: u64, state: u8, s: f64, t: f64) -> TelemetrySample {
+        TelemetrySample {
+            tick,
+            path_state: state,
+            path_s: s,
+            t_cycle_s: t,
+            frequency_hz: 1.0,
+            table_id: 7,
+            ..TelemetrySample::default()
+        }
+    }
+
+    #[test]
+    fn a_stop_is_logged_where_it_began_and_with_its_time_and_distance_at_rest() {
+        let mut log = StopLog::new(0.01);
+        assert_eq!(log.observe(&sample(1, 0, 0.2, 0.2)), None);
+        let began = log.observe(&sample(2, PATH_STOPPING, 0.25, 0.95)).unwrap();
+        assert!(began.contains("at s = 0.250000"), "{began}");
+        assert_eq!(log.observe(&sample(3, PATH_STOPPING, 0.3, 0.99)), None);
+        // Across the cycle's boundary: 0.95 s to 0.05 s of a 1 s cycle is 0.1 s.
+        let done = log.observe(&sample(36, PATH_STOPPED, 0.05, 0.05)).unwrap();
+        assert!(done.contains("in 34 periods (0.340 s)"), "{done}");
+        assert!(done.contains("over 0.1000 s"), "{done}");
+        assert_eq!(log.observe(&sample(37, PATH_STOPPED, 0.05, 0.05)), None);
+        // A stop resumed before rest logs nothing more.
+        assert!(log.observe(&sample(40, PATH_STOPPING, 0.1, 0.1)).is_some());
+        assert_eq!(log.observe(&sample(41, 3, 0.1, 0.1)), None);
+        assert_eq!(log.observe(&sample(42, PATH_STOPPED, 0.1, 0.1)), None);
     }
 }
