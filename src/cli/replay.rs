@@ -5,6 +5,12 @@
 //! --table --cycles` as child processes of this binary, collects the executor's telemetry over
 //! iceoryx2, stops everything, and prints the counts, the largest tracking error and the least
 //! torque margin per motor beside the table's own predicted margin.
+//!
+//! With `--power-on-rad` and `--stop-on-path-at-s` the run is the operator's day instead
+//! (module [`scenario`]): power-on elsewhere, the transfer to TABLE's start, TABLE, a stop on
+//! the path and the resume.
+
+mod scenario;
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
@@ -23,6 +29,7 @@ use pmc_table::{LookupTable, read_file};
 
 use super::drive_sim::{PlantArgs, PlantKind, per_motor};
 use super::plot::{Series, color, line_chart};
+use scenario::{Progress, ScenarioOptions, ScenarioRun, ScenarioSummary};
 
 /// Arguments of this subcommand.
 #[derive(Debug, Clone, clap::Args)]
@@ -52,6 +59,20 @@ pub struct ReplayArgs {
     /// The plant drive-sim runs (its --twin-robot defaults to --robot here).
     #[command(flatten)]
     pub plant: PlantArgs,
+    /// Power the drives on at these motor angles (rad, motor order) instead of TABLE's start:
+    /// the executor starts holding there with no table, replay plans the transfer to TABLE's
+    /// start, publishes it, then TABLE (docs/replay.md, "The operator's day").
+    #[arg(
+        long,
+        value_name = "P1,P2,P3,P4",
+        value_delimiter = ',',
+        allow_hyphen_values = true
+    )]
+    pub power_on_rad: Option<Vec<f64>>,
+    /// Stop on the path this many seconds after TABLE started (by its ticks), hold at rest for
+    /// 0.2 s, resume; the run still ends after TABLE's --cycles.
+    #[arg(long, value_name = "T", allow_negative_numbers = true)]
+    pub stop_on_path_at_s: Option<f64>,
 }
 
 /// Per-motor results of a replay.
@@ -84,6 +105,10 @@ struct MotorSummary {
     /// The same over the settled ticks only: the motion's torque without the recoveries
     /// from skipped or late ticks.
     max_settled_torque_actual_nm: f64,
+    /// With --stop-on-path-at-s: min of the telemetry's margin_nm from the first tick
+    /// stopping on the path to the first at rest (absent without the option).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    least_margin_during_stop_nm: Option<f64>,
 }
 
 /// The whole summary.
@@ -124,6 +149,10 @@ struct Summary {
     /// The same over the settled ticks only (without the recoveries from skipped ticks).
     max_settled_path_error_mm: f64,
     motors: Vec<MotorSummary>,
+    /// With --power-on-rad or --stop-on-path-at-s: the scenario's fields, at the top level
+    /// (absent without the options).
+    #[serde(flatten)]
+    scenario: Option<ScenarioSummary>,
 }
 
 pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
@@ -134,6 +163,16 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         .with_context(|| format!("--cell {}", args.cell.display()))?;
     let mut cell = CellConfig::load(&cell_path)?;
     cell.can.interface = iface;
+    // Bad options fail before anything touches the bus.
+    let scenario_opts = ScenarioOptions::check(
+        args.power_on_rad.as_deref(),
+        args.stop_on_path_at_s,
+        &cell,
+        &args.cell,
+        &table,
+        &args.table,
+        args.cycles,
+    )?;
     ensure_interface(&args.iface, &args.table)?;
 
     let period_s = f64::from(cell.rt.period_us) / 1e6;
@@ -145,7 +184,13 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
              ({period_s} s); running {ticks_per_cycle} ticks per cycle"
         );
     }
-    let executor_cycles = args.cycles * ticks_per_cycle;
+    // The scenario's run is longer than TABLE's cycles by the hold, the transfer and the stop:
+    // replay ends it itself, by telemetry (no --cycles).
+    let executor_cycles = if scenario_opts.is_some() {
+        0
+    } else {
+        args.cycles * ticks_per_cycle
+    };
 
     let dir = TempDir::new()?;
     let tmp_cell = dir.0.join("cell.toml");
@@ -170,19 +215,28 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         }
         None => robot.clone(),
     };
-    let model = PmcConfig::load(&robot)?.robot;
+    let robot_cfg = PmcConfig::load(&robot)?;
+    let model = robot_cfg.robot;
     let limits = per_motor(
         "--drive-peak-torque-nm",
         &args.plant.drive_peak_torque_nm,
         f64::NAN,
     )?;
 
+    let power_on = scenario_opts.and_then(|o| o.power_on_rad);
     let before = can_receivers(&args.iface);
-    let sim = Command::new(&exe)
-        .args(["drive-sim", "--cell"])
+    let mut sim = Command::new(&exe);
+    sim.args(["drive-sim", "--cell"])
         .arg(&tmp_cell)
-        .args(["--iface", &args.iface, "--start-at-table"])
-        .arg(&table_path)
+        .args(["--iface", &args.iface]);
+    match power_on {
+        Some(p) => sim.arg(format!(
+            "--position-rad={},{},{},{}",
+            p[0], p[1], p[2], p[3]
+        )),
+        None => sim.arg("--start-at-table").arg(&table_path),
+    };
+    let sim = sim
         .args(args.plant.to_args(&twin_robot))
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -200,19 +254,20 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     }
     std::thread::sleep(Duration::from_millis(100));
 
-    let exec = Command::new(&exe)
-        .args(["executor", "--cell"])
+    let mut exec = Command::new(&exe);
+    exec.args(["executor", "--cell"])
         .arg(&tmp_cell)
         .arg("--robot")
         .arg(&robot)
-        .arg("--table")
-        .arg(&table_path)
-        .args([
-            "--cycles",
-            &executor_cycles.to_string(),
-            "--iface",
-            &args.iface,
-        ])
+        .args(["--iface", &args.iface]);
+    if power_on.is_none() {
+        // Preloaded, switched in once the drives are enabled at its start.
+        exec.arg("--table").arg(&table_path);
+    }
+    if scenario_opts.is_none() {
+        exec.args(["--cycles", &executor_cycles.to_string()]);
+    }
+    let exec = exec
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -227,13 +282,47 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     });
 
     let mut acc = Accumulator::new(&cell, &table, limits, model);
+    let mut scenario = scenario_opts.map(|o| {
+        ScenarioRun::new(
+            o,
+            &cell,
+            &args.cell,
+            &robot_cfg,
+            &table,
+            &args.table,
+            args.cycles,
+            Instant::now(),
+        )
+    });
+    // The scenario's end (Ok) or what went wrong in it (Err); the executor is stopped then.
+    let mut scenario_end: Option<Result<(), String>> = None;
     let mut signalled = false;
     let status = loop {
         while let Some(s) = subscriber.try_recv() {
             acc.add(&s);
+            if let Some(sc) = &mut scenario {
+                sc.add(&s);
+            }
         }
         if let Some(st) = exec.try_wait()? {
             break st;
+        }
+        if let Some(sc) = &mut scenario
+            && scenario_end.is_none()
+        {
+            let end = match sc.step(Instant::now()) {
+                Ok(Progress::Running) => None,
+                Ok(Progress::Done) => Some(Ok(())),
+                Err(e) => {
+                    eprintln!("pmc replay: {e}: stopping the executor");
+                    Some(Err(e))
+                }
+            };
+            if end.is_some() {
+                // SIGTERM: the executor stops the drives in order and exits 0.
+                exec.terminate();
+                scenario_end = end;
+            }
         }
         if stop.load(Ordering::Relaxed) && !signalled {
             eprintln!("pmc replay: stop requested: stopping the executor");
@@ -251,6 +340,10 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         std::thread::sleep(Duration::from_millis(5));
     }
     exec.disarm();
+    if let Some(sc) = &mut scenario {
+        // Its threads end once the executor's services are gone.
+        sc.wind_down(Duration::from_secs(3));
+    }
     sim.terminate();
     let sim_status = sim.wait_timeout(Duration::from_secs(5));
     sim.disarm();
@@ -278,6 +371,13 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
         summary.twin_robot = twin_robot.display().to_string();
     }
     parse_executor_summary(&stdout, &mut summary);
+    if let Some(sc) = &scenario {
+        let (fields, stop_margins) = sc.summary(&robot_cfg.robot, &table);
+        for (m, least) in summary.motors.iter_mut().zip(stop_margins) {
+            m.least_margin_during_stop_nm = fields.stop_on_path_at_s.map(|_| least);
+        }
+        summary.scenario = Some(fields);
+    }
 
     if args.json {
         println!("{}", serde_json::to_string(&summary)?);
@@ -292,8 +392,17 @@ pub(super) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
     if signalled {
         bail!("stopped by a signal before the {} cycles", args.cycles);
     }
+    if let Some(Err(e)) = scenario_end {
+        bail!("{e}");
+    }
     if !status.success() {
         bail!("pmc executor failed ({status})");
+    }
+    if scenario.is_some() && scenario_end.is_none() {
+        bail!(
+            "pmc executor ended ({}) before the scenario did",
+            summary.executor_stop
+        );
     }
     Ok(())
 }
@@ -389,6 +498,64 @@ fn print_summary(s: &Summary) {
             m.saturated_ticks
         );
     }
+    if let Some(sc) = &s.scenario {
+        print_scenario(sc, &s.motors);
+    }
+}
+
+/// The scenario's lines of the summary: `-` where a part did not run.
+fn print_scenario(sc: &ScenarioSummary, motors: &[MotorSummary]) {
+    let fmt = |v: Option<f64>, unit: &str, sci: bool| {
+        v.map_or_else(
+            || "-".into(),
+            |v| {
+                if sci {
+                    format!("{v:.3e}{unit}")
+                } else {
+                    format!("{v:.6}{unit}")
+                }
+            },
+        )
+    };
+    let num = |v, unit| fmt(v, unit, false);
+    if let Some(p) = sc.power_on_rad {
+        println!(
+            "  transfer         from ({:.6}, {:.6}, {:.6}, {:.6}) rad: planned {}, measured {} \
+             (table {})",
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            num(sc.transfer_time_s, " s"),
+            num(sc.transfer_time_measured_s, " s"),
+            sc.transfer_table_id
+                .map_or_else(|| "-".into(), |id| format!("{id:#018x}"))
+        );
+    }
+    if let Some(t) = sc.stop_on_path_at_s {
+        println!(
+            "  stop on path     asked at {t} s, sent at {}; stopping {} over {} of s; resumed \
+             {} after {}",
+            num(sc.stop_command_at_s, " s"),
+            num(sc.stop_time_s, " s"),
+            num(sc.stop_distance, ""),
+            sc.resumed.unwrap_or(false),
+            num(sc.resume_time_s, " s"),
+        );
+        println!(
+            "  off the path     at most {} (max of |dx|, |dy|, |dz| in m, |dphi| in rad): {} in \
+             x, y, z, {} in phi",
+            fmt(sc.stop_path_deviation_max, "", true),
+            fmt(sc.stop_path_deviation_xyz_m, " m", true),
+            fmt(sc.stop_path_deviation_phi_rad, " rad", true),
+        );
+        let margins: Vec<String> = motors
+            .iter()
+            .map(|m| format!("{} {}", m.name, num(m.least_margin_during_stop_nm, " N m")))
+            .collect();
+        println!("  stop margins     {}", margins.join(", "));
+    }
+    println!("  table cycles     {} done", sc.table_cycles_done);
 }
 
 /// How long the loop must have been on time (no tick skipped, woken less than half a period
@@ -427,6 +594,8 @@ struct Accumulator {
     settled: u64,
     /// Per motor: a reported torque this close to the limit is a saturated tick (N m).
     saturated_at_nm: [f64; 4],
+    /// TABLE's id: the ticks judged are its.
+    table_id: u64,
     /// --robot's model, for the path error.
     robot: Robot,
     /// The last pose found by the forward kinematics (the next one's guess).
@@ -493,6 +662,7 @@ impl Accumulator {
                 limit(j) - cell.drives[j].units.rated_torque_nm() / 1000.0
             }),
             guess: ForwardKinematicsOptions::default().guess,
+            table_id: table.header().table_id,
             robot,
             max_path_error_mm: 0.0,
             max_settled_path_error_mm: 0.0,
@@ -541,7 +711,9 @@ impl Accumulator {
             0
         };
         self.last = Some(*s);
-        let active = s.flags & FLAG_TABLE_ACTIVE != 0 && s.table_id != 0;
+        // TABLE's ticks only: not a transfer before it (--power-on-rad).
+        let active =
+            s.flags & FLAG_TABLE_ACTIVE != 0 && s.table_id != 0 && s.table_id == self.table_id;
         // The TPDO read at tick k + 1 answers the setpoint of tick k.
         if let Some(p) = self.prev.filter(|p| p.tick + 1 == s.tick)
             && active
