@@ -534,9 +534,10 @@ fn print_scenario(sc: &ScenarioSummary, motors: &[MotorSummary]) {
     }
     if let Some(t) = sc.stop_on_path_at_s {
         println!(
-            "  stop on path     asked at {t} s, sent at {}; stopping {} over {} of s; resumed \
-             {} after {}",
+            "  stop on path     asked at {t} s, sent at {}, begun at {}; stopping {} over {} of \
+             s; resumed {} after {}",
             num(sc.stop_command_at_s, " s"),
+            num(sc.stop_started_at_s, " s"),
             num(sc.stop_time_s, " s"),
             num(sc.stop_distance, ""),
             sc.resumed.unwrap_or(false),

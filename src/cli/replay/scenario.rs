@@ -279,6 +279,8 @@ pub(super) struct TraceFigures {
     pub transfer_ticks: Option<u64>,
     /// Ticks from TABLE's first to the latest sample when the stop was sent.
     pub stop_command_ticks: Option<u64>,
+    /// Ticks from TABLE's first to the first `PATH_STOPPING`: the command's way to the loop.
+    pub stop_start_ticks: Option<u64>,
     /// Ticks from the first `PATH_STOPPING` to the first `PATH_STOPPED`.
     pub stop_ticks: Option<u64>,
     /// Path parameter covered in that time.
@@ -422,6 +424,10 @@ impl ScenarioTrace {
                 .stop_sent_tick
                 .zip(self.table_first_tick)
                 .map(|(s, t)| s.saturating_sub(t)),
+            stop_start_ticks: self
+                .stopping
+                .zip(self.table_first_tick)
+                .map(|((s, _), t)| s.saturating_sub(t)),
             stop_ticks,
             stop_distance: stop_ticks.map(|_| self.stop_distance),
             resume_ticks: self
@@ -550,6 +556,9 @@ pub(super) struct ScenarioSummary {
     /// When the stop was sent, by TABLE's ticks: the latest sample's tick then minus TABLE's
     /// first tick, x the period (s).
     pub stop_command_at_s: Option<f64>,
+    /// When the loop began to stop: TABLE's first tick with `PATH_STOPPING`, after its first
+    /// tick (s); later than `stop_command_at_s` by the command's way through iceoryx2.
+    pub stop_started_at_s: Option<f64>,
     /// From the first tick with `PATH_STOPPING` to the first with `PATH_STOPPED` (s).
     pub stop_time_s: Option<f64>,
     /// The path parameter covered in that time (`path_s`, the table's `s`).
@@ -978,6 +987,7 @@ impl ScenarioRun {
             transfer_time_measured_s: f.transfer_ticks.map(secs),
             stop_on_path_at_s: self.opts.stop_at_s,
             stop_command_at_s: f.stop_command_ticks.map(secs),
+            stop_started_at_s: f.stop_start_ticks.map(secs),
             stop_time_s: f.stop_ticks.map(secs),
             stop_distance: f.stop_distance,
             resume_time_s: f.resume_ticks.map(secs),
@@ -1290,6 +1300,7 @@ mod tests {
         assert!(tr.transfer_done());
         assert_eq!(f.transfer_ticks, Some(50));
         assert_eq!(f.stop_command_ticks, Some(39));
+        assert_eq!(f.stop_start_ticks, Some(42));
         assert_eq!(f.stop_ticks, Some(30), "first stopping to first stopped");
         // 29 increments of 0.01 from the first stopping tick to the last, none at rest.
         assert!((f.stop_distance.unwrap() - 0.29).abs() < 1e-12, "{f:?}");
@@ -1314,11 +1325,12 @@ mod tests {
         assert_eq!(
             (
                 f.transfer_ticks,
+                f.stop_start_ticks,
                 f.stop_ticks,
                 f.stop_distance,
                 f.stop_margin_nm
             ),
-            (None, None, None, None)
+            (None, None, None, None, None)
         );
         assert!(!f.resumed);
     }
