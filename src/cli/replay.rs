@@ -1073,6 +1073,69 @@ mod tests {
     }
 
     #[test]
+    fn without_the_scenario_the_summary_keeps_its_keys() {
+        let plain = Summary {
+            motors: vec![MotorSummary::default()],
+            ..Summary::default()
+        };
+        let v = serde_json::to_value(&plain).unwrap();
+        let keys: Vec<&str> = v.as_object().unwrap().keys().map(String::as_str).collect();
+        // The keys before the scenario's options existed (in serde_json's sorted order).
+        assert_eq!(
+            keys,
+            [
+                "bad_frames",
+                "can_errors",
+                "cycle_time_s",
+                "cycles",
+                "deadline_misses",
+                "executor_cycles",
+                "executor_exit_ok",
+                "executor_stop",
+                "frames_received",
+                "frames_sent",
+                "iface",
+                "max_path_error_mm",
+                "max_settled_path_error_mm",
+                "motors",
+                "period_us",
+                "plant",
+                "settled_ticks",
+                "streamed_ticks",
+                "table",
+                "table_id",
+                "telemetry_dropped",
+                "telemetry_lost",
+                "telemetry_samples",
+                "ticks",
+                "ticks_per_cycle",
+                "tpdo_duplicate",
+                "tpdo_missing",
+                "twin_robot"
+            ]
+        );
+        assert_eq!(v["motors"][0].as_object().unwrap().len(), 13);
+        let day = Summary {
+            scenario: Some(ScenarioSummary::default()),
+            motors: vec![MotorSummary {
+                least_margin_during_stop_nm: Some(1.0),
+                ..MotorSummary::default()
+            }],
+            ..plain
+        };
+        let v = serde_json::to_value(&day).unwrap();
+        for key in [
+            "transfer_time_s",
+            "stop_time_s",
+            "stop_path_deviation_max",
+            "resumed",
+        ] {
+            assert!(v.get(key).is_some(), "{key} missing: {v}");
+        }
+        assert_eq!(v["motors"][0]["least_margin_during_stop_nm"], 1.0);
+    }
+
+    #[test]
     fn settling_takes_100_ms_or_40_periods() {
         assert_eq!(settle_ticks(2000), 50);
         assert_eq!(settle_ticks(1000), 100);
