@@ -1,8 +1,10 @@
 //! The `.pmct` reader on any bytes: `decode` never panics, and a table it accepts is canonical
 //! (`encode(decode(b)) == b`), holds only finite values within the format's limit on the uniform
 //! grid, interpolates to finite setpoints, and goes through the executor's cell checks without
-//! a panic. Each input is decoded twice: as it is, and with its length field and CRC made to
-//! match (so mutations reach the content checks behind the CRC).
+//! a panic; for a format v2 table also its path data (finite, interpolating to finite terms) and
+//! its kind (a motion holds its last sample past its end). Each input is decoded twice: as it
+//! is, and with its length field and CRC made to match, at the record length of the version it
+//! claims (so mutations reach the content checks behind the CRC, v1 and v2 alike).
 
 #![no_main]
 
@@ -12,8 +14,8 @@ use std::sync::OnceLock;
 use libfuzzer_sys::fuzz_target;
 use pmc_config::CellConfig;
 use pmc_table::{
-    TABLE_CRC_LEN, TABLE_HEADER_LEN, TABLE_RECORD_LEN, TABLE_VALUE_LIMIT, decode, encode,
-    validate_for_cell,
+    TABLE_CRC_LEN, TABLE_HEADER_LEN, TABLE_RECORD_LEN, TABLE_RECORD_LEN_V2, TABLE_VALUE_LIMIT,
+    TableKind, decode, encode, validate_for_cell,
 };
 
 const CELL: &str = include_str!("../../rt-config/cell.toml");
@@ -29,8 +31,12 @@ fn resealed(bytes: &[u8]) -> Option<Vec<u8>> {
     if bytes.len() < TABLE_HEADER_LEN + TABLE_CRC_LEN {
         return None;
     }
-    let records = (bytes.len() - TABLE_HEADER_LEN - TABLE_CRC_LEN) / TABLE_RECORD_LEN;
-    let mut b = bytes[..TABLE_HEADER_LEN + records * TABLE_RECORD_LEN].to_vec();
+    let record_len = match u16::from_le_bytes([bytes[4], bytes[5]]) {
+        2 => TABLE_RECORD_LEN_V2,
+        _ => TABLE_RECORD_LEN,
+    };
+    let records = (bytes.len() - TABLE_HEADER_LEN - TABLE_CRC_LEN) / record_len;
+    let mut b = bytes[..TABLE_HEADER_LEN + records * record_len].to_vec();
     b[48..52].copy_from_slice(&(records as u32).to_le_bytes());
     let crc = crc32fast::hash(&b);
     b.extend_from_slice(&crc.to_le_bytes());
@@ -62,6 +68,31 @@ fn check(bytes: &[u8]) {
             values.clone().all(|v| v.is_finite()),
             "setpoint at {t}: {sp:?}"
         );
+    }
+    if let Some(path) = table.path() {
+        assert_eq!(path.len(), table.sample_count());
+        for p in path {
+            let scalars = [p.s, p.s_dot, p.s_ddot];
+            let motors = p.dpsi_ds.iter().chain(&p.a).chain(&p.b).chain(&p.c);
+            for v in scalars.iter().chain(motors) {
+                assert!(v.is_finite() && v.abs() <= TABLE_VALUE_LIMIT, "{v}");
+            }
+        }
+        for k in 0..8 {
+            let t = h.cycle_time_s * (k as f64 / 3.0 - 0.5);
+            let p = table.path_terms_at(t).expect("a table with path data has terms");
+            let scalars = [p.s, p.s_dot, p.s_ddot];
+            let motors = p.a.iter().chain(&p.b).chain(&p.c);
+            assert!(
+                scalars.iter().chain(motors).all(|v| v.is_finite()),
+                "path terms at {t}: {p:?}"
+            );
+        }
+    }
+    if table.kind() == TableKind::Motion {
+        let last = table.records()[table.sample_count() - 1];
+        let after = table.setpoint_at(2.0 * h.cycle_time_s);
+        assert_eq!(after.psi, last.psi, "a motion holds its last sample past its end");
     }
     let _ = validate_for_cell(&table, cell(), h.model_hash);
 }
