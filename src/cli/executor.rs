@@ -508,7 +508,12 @@ impl NonRt<'_> {
             return;
         };
         let outcome = self.sender.outcome().filter(|o| o.seq() == p.seq);
-        let wait_ns = MIN_DECISION_WAIT_NS.max((3.0 * self.active_cycle_s * 1e9) as u64);
+        // Three cycles of the running table at the speed override (a cycle at K takes T / K).
+        let k = self
+            .last
+            .map_or(1.0, |s| s.speed_override)
+            .clamp(pmc_rt::OVERRIDE_MIN, 1.0);
+        let wait_ns = MIN_DECISION_WAIT_NS.max((3.0 * self.active_cycle_s / k * 1e9) as u64);
         let reason = match outcome {
             Some(TableOutcome::Accepted { .. }) => {
                 eprintln!("table {} (id {:#x}) switched in", p.label, p.table_id);
