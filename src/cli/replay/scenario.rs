@@ -914,8 +914,10 @@ impl ScenarioRun {
         Ok(())
     }
 
-    /// Waits up to `limit` for the threads (they end once the executor is gone).
+    /// Waits up to `limit` for the threads (they end once the executor is gone; a worker still
+    /// waiting for the transfer's end is told there will be none).
     pub fn wind_down(&mut self, limit: Duration) {
+        self.transfer_ended = None;
         let t0 = Instant::now();
         while t0.elapsed() < limit
             && (self.worker.as_ref().is_some_and(|w| !w.0.is_finished())
