@@ -1058,6 +1058,15 @@ impl CycleState {
         }
     }
 
+    /// The pose a table holds the robot at, while it does (stopped, at a motion's end).
+    fn held_pose(&self) -> Option<[f64; CELL_DRIVES]> {
+        let a = self.active.as_ref()?;
+        a.play
+            .mode()
+            .at_rest()
+            .then(|| a.offer.table().setpoint_at(a.play.table_time()).psi)
+    }
+
     /// Takes the operator's newest command, if any, and reports its outcome.
     fn take_command(&mut self) {
         let Some((seq, cmd)) = self.control.poll() else {
@@ -1138,6 +1147,17 @@ impl CycleState {
         if !self.tables.has_offer() {
             return false;
         }
+        if let Some(held) = self.held_pose() {
+            // Held at rest by a table: the offer waits (every tick is a boundary here) until
+            // the drives have caught up with the pose held, so the new table starts where the
+            // robot is, not where it was told to be a period ago.
+            let actual = self
+                .drives
+                .map(|d| d.units.counts_to_rad(d.position_actual_counts));
+            if first_outside(&actual, &held, self.cfg.start_pose_tolerance_rad).is_some() {
+                return false;
+            }
+        }
         let Some(offer) = self.tables.take() else {
             return false; // the previous table is still waiting to be collected: try next boundary
         };
@@ -1207,8 +1227,10 @@ impl CycleState {
                 .drives
                 .map(|d| d.units.counts_to_rad(d.position_actual_counts)),
             // Held at rest (stopped on the path, at a cycle's end, at a motion's end): the
-            // pose held.
-            Some(a) if a.play.mode().at_rest() => self.setpoint.psi,
+            // pose held, from the table at its time now (the tick's setpoint is not made yet).
+            Some(a) if a.play.mode().at_rest() => {
+                self.held_pose().unwrap_or(a.offer.table().setpoint_at(0.0).psi)
+            }
             Some(a) => {
                 let Some(c0) = a.offer.table().records().first() else {
                     return Err(SwitchRefusal::CurrentNotAtRest { motor: 0 });
@@ -2388,5 +2410,40 @@ mod tests {
             })
         );
         assert_eq!(tel(&rig).path_state, pmc_proto::telemetry::PATH_STOPPING);
+    }
+
+    #[test]
+    fn a_table_offered_during_a_motion_switches_in_at_its_end_once_the_drives_are_there() {
+        let mut rig = Rig::new();
+        // A motion that ends moving fast just before its end: its last period is a big step.
+        let motion = wave_v2(20, START, 2.0, 10, TableKind::Motion);
+        let end = motion.records().last().unwrap().psi;
+        rig.tx.offer(TableOffer::new(motion)).unwrap();
+        rig.step();
+        assert_eq!(tel(&rig).table_id, 20);
+        rig.step();
+        // The cycle from the motion's end, offered while the motion runs.
+        assert!(rig.tx.take_returned().is_none());
+        rig.tx
+            .offer(TableOffer::new(wave_v2(21, end, 0.2, 40, TableKind::Cycle)))
+            .unwrap();
+        let mut done_at = None;
+        for _ in 0..20 {
+            rig.step();
+            let s = tel(&rig);
+            if s.path_state == pmc_proto::telemetry::PATH_MOTION_DONE && done_at.is_none() {
+                done_at = Some(rig.tick);
+            }
+            if s.table_id == 21 {
+                break;
+            }
+        }
+        let done_at = done_at.expect("the motion ended");
+        assert_eq!(tel(&rig).table_id, 21, "switched in, not refused");
+        assert_eq!(rig.tx.outcome(), Some(TableOutcome::Accepted { seq: 2 }));
+        // Not in the tick the motion ended (the drives still reported the period before), but
+        // in the next: the drives of this rig follow their targets one tick late.
+        assert_eq!(rig.tick, done_at + 1);
+        assert_eq!(rig.st.counters().tables_refused, 0);
     }
 }

@@ -140,6 +140,12 @@ impl Playback {
         self.rate
     }
 
+    /// The table's own time now (s), unwrapped: cycles completed times `T` plus the time
+    /// within the cycle.
+    pub fn table_time(&self) -> f64 {
+        self.tau
+    }
+
     /// Cycles of the table completed.
     pub fn cycle(&self) -> u64 {
         self.cycle
