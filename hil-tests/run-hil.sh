@@ -11,7 +11,7 @@ set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
 
 # Test targets (tests/<name>.rs or [[test]] entries of Cargo.toml) that hold hil-tests.
-HIL_TARGETS=(${PMC_HIL_TARGETS:-hil_executor hil_drive_sim hil_faults hil_ipc_faults hil_replay hil_bad_frames hil_drive_config hil_operator_day})
+HIL_TARGETS=(${PMC_HIL_TARGETS:-hil_executor hil_drive_sim hil_faults hil_ipc_faults hil_replay hil_bad_frames hil_drive_config hil_operator_day hil_replay_scenario})
 
 mapfile -t bins < <(
   cargo test --no-run --message-format=json $(printf -- '--test %s ' "${HIL_TARGETS[@]}") 2>/dev/null |
