@@ -6,9 +6,9 @@ use std::cell::Cell;
 use std::path::{Path, PathBuf};
 
 use peppermill::{
-    LookupTable, Method, PlanRequest, PmcConfig, TABLE_CRC_LEN, TABLE_HEADER_LEN, TABLE_RECORD_LEN_V2,
-    TableDecodeError, TableReadError, TableWriteError, encode, plan_adept, read_file,
-    table_from_plan, write_file,
+    LookupTable, Method, PlanRequest, PmcConfig, TABLE_CRC_LEN, TABLE_HEADER_LEN,
+    TABLE_RECORD_LEN_V2, TableDecodeError, TableReadError, TableWriteError, encode, plan_adept,
+    read_file, table_from_plan, write_file,
 };
 
 thread_local! {

@@ -1228,9 +1228,9 @@ impl CycleState {
                 .map(|d| d.units.counts_to_rad(d.position_actual_counts)),
             // Held at rest (stopped on the path, at a cycle's end, at a motion's end): the
             // pose held, from the table at its time now (the tick's setpoint is not made yet).
-            Some(a) if a.play.mode().at_rest() => {
-                self.held_pose().unwrap_or(a.offer.table().setpoint_at(0.0).psi)
-            }
+            Some(a) if a.play.mode().at_rest() => self
+                .held_pose()
+                .unwrap_or(a.offer.table().setpoint_at(0.0).psi),
             Some(a) => {
                 let Some(c0) = a.offer.table().records().first() else {
                     return Err(SwitchRefusal::CurrentNotAtRest { motor: 0 });
