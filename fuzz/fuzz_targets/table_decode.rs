@@ -80,7 +80,9 @@ fn check(bytes: &[u8]) {
         }
         for k in 0..8 {
             let t = h.cycle_time_s * (k as f64 / 3.0 - 0.5);
-            let p = table.path_terms_at(t).expect("a table with path data has terms");
+            let p = table
+                .path_terms_at(t)
+                .expect("a table with path data has terms");
             let scalars = [p.s, p.s_dot, p.s_ddot];
             let motors = p.a.iter().chain(&p.b).chain(&p.c);
             assert!(
@@ -92,7 +94,10 @@ fn check(bytes: &[u8]) {
     if table.kind() == TableKind::Motion {
         let last = table.records()[table.sample_count() - 1];
         let after = table.setpoint_at(2.0 * h.cycle_time_s);
-        assert_eq!(after.psi, last.psi, "a motion holds its last sample past its end");
+        assert_eq!(
+            after.psi, last.psi,
+            "a motion holds its last sample past its end"
+        );
     }
     let _ = validate_for_cell(&table, cell(), h.model_hash);
 }
