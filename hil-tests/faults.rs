@@ -605,7 +605,7 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
             "--iface",
             IFACE,
             "--cycles",
-            "150",
+            "400",
         ])
         .current_dir(manifest())
         .stdout(Stdio::piped())
@@ -617,7 +617,9 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
     // static torque of the pose it found (docs/rt.md, "The hold"), but the twin's robot may
     // still move while the drives take over from their brakes (before the hold torque it sagged
     // about 0.6 rad of motor angle at 10 ms); a table must start where it settled.
-    // Settled: the last 10 TPDOs (100 ms) within 50 counts of each other.
+    // Settled: the last 30 TPDOs (300 ms) within 10 counts of each other. (10 within 50 let a
+    // fresh-clone CI run read a pose still creeping ~480 counts/s: the table, built there,
+    // started 0.016 rad from where the drives were when the executor decided.)
     let t0 = Instant::now();
     let counts: [i64; 4] = loop {
         let d = dump.frames();
@@ -629,9 +631,9 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
                         .filter(|f| f.1 == 0x181 + j && f.2.len() == 8 && f.2[..2] == [0x37, 0x12])
                         .map(|f| i64::from(i32::from_le_bytes([f.2[2], f.2[3], f.2[4], f.2[5]])))
                         .collect();
-                    let last = p.len().checked_sub(10).map(|k| &p[k..])?;
+                    let last = p.len().checked_sub(30).map(|k| &p[k..])?;
                     let (lo, hi) = (last.iter().min()?, last.iter().max()?);
-                    (hi - lo <= 50).then_some(*last.last()?)
+                    (hi - lo <= 10).then_some(*last.last()?)
                 })
                 .collect::<Vec<i64>>()
         });
@@ -696,7 +698,7 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         second.stderr
     );
     assert!(
-        second.stdout.contains("150 in Operation Enabled"),
+        second.stdout.contains("400 in Operation Enabled"),
         "{}",
         second.stdout
     );
