@@ -11,20 +11,16 @@
 
 use std::collections::VecDeque;
 use std::fmt;
-use std::thread;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::client::RequestSendError;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::{ReceiveError, SendError};
 use iceoryx2::prelude::{BackpressureStrategy, Node, PortFactory};
-use iceoryx2::service::builder::request_response::{
-    RequestResponseOpenError, RequestResponseOpenOrCreateError,
-};
+use iceoryx2::service::builder::request_response::RequestResponseOpenError;
 use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::request_response::PortFactory as RequestResponseFactory;
-use iceoryx2::service::port_factory::server::ServerCreateError;
 
 use super::control::{
     CONTROL_DECISION_TIMEOUT_MS, CONTROL_IPC_SCHEMA_VERSION, ControlAnswer, ControlReply,
@@ -34,6 +30,7 @@ use super::node::{
     CellNameError, IpcCleanup, NodeOpenError, PmcService, control_service_name, open_node,
     service_name,
 };
+use super::request_response::{NoReply, ServerOpenError, wait_for_reply};
 use super::table_service::next_request_id;
 use crate::rt::{ControlCommand, ControlSender};
 use pmc_proto::telemetry::TelemetrySample;
@@ -50,12 +47,6 @@ const MAX_CLIENTS: usize = 4;
 /// `pmc ctl`'s default wait for the executor's answer (ms): above the executor's own
 /// [`CONTROL_DECISION_TIMEOUT_MS`], so a loop that does not decide is reported as such.
 pub const CONTROL_TIMEOUT_MS: u64 = 3000;
-
-/// How often [`send_control`] looks for the reply.
-const REPLY_POLL: Duration = Duration::from_millis(1);
-
-/// How often [`send_control`], while waiting, checks that the executor's process is alive.
-const LIVENESS_CHECK: Duration = Duration::from_millis(100);
 
 const DECISION_TIMEOUT_NS: u64 = CONTROL_DECISION_TIMEOUT_MS * 1_000_000;
 
@@ -217,8 +208,6 @@ pub fn send_control(
     if pending.number_of_server_connections() == 0 {
         return Err(no_executor());
     }
-    let deadline = Instant::now() + timeout;
-    let mut next_liveness_check = Instant::now() + LIVENESS_CHECK;
     let receive = || {
         pending
             .receive()
@@ -228,34 +217,21 @@ pub fn send_control(
                 reason,
             })
     };
-    loop {
-        if let Some(reply) = receive()? {
-            return check_reply(reply, &request, &service);
-        }
-        // As publish_table: a server that dies holding the request leaves it open; removing
-        // the dead executor's node removes its server from the service.
-        let now = Instant::now();
-        if now >= next_liveness_check {
-            next_liveness_check = now + LIVENESS_CHECK;
-            node.try_cleanup_dead_nodes();
-        }
-        if !pending.is_connected() || factory.dynamic_config().number_of_servers() == 0 {
-            if let Some(reply) = receive()? {
-                return check_reply(reply, &request, &service);
-            }
-            return Err(ControlSendError::ExecutorGone {
-                service,
-                request_id,
-            });
-        }
-        if now >= deadline {
-            return Err(ControlSendError::Timeout {
-                service,
-                request_id,
-                timeout_ms: timeout.as_millis(),
-            });
-        }
-        thread::sleep(REPLY_POLL.min(deadline - now));
+    let connected = || pending.is_connected() && factory.dynamic_config().number_of_servers() > 0;
+    match wait_for_reply(timeout, receive, connected, || {
+        node.try_cleanup_dead_nodes();
+    }) {
+        Ok(reply) => check_reply(reply, &request, &service),
+        Err(NoReply::Failed(e)) => Err(e),
+        Err(NoReply::Gone) => Err(ControlSendError::ExecutorGone {
+            service,
+            request_id,
+        }),
+        Err(NoReply::Timeout) => Err(ControlSendError::Timeout {
+            service,
+            request_id,
+            timeout_ms: timeout.as_millis(),
+        }),
     }
 }
 
@@ -290,41 +266,7 @@ fn check_reply(
 }
 
 /// Error of [`ControlServer::open`].
-#[derive(Debug, thiserror::Error)]
-pub enum ControlServerOpenError {
-    /// The cell name cannot name a service.
-    #[error(transparent)]
-    CellName(#[from] CellNameError),
-    /// No iceoryx2 node.
-    #[error(transparent)]
-    Node(#[from] NodeOpenError),
-    /// The service cannot be created or opened.
-    #[error("service {service}: cannot create or open it: {reason:?}")]
-    Service {
-        /// The service name.
-        service: String,
-        /// iceoryx2's reason.
-        reason: RequestResponseOpenOrCreateError,
-    },
-    /// The server port cannot be created; `ExceedsMaxSupportedServers` means another executor
-    /// already serves this cell.
-    #[error("service {service}: cannot create the server: {reason:?}{}", server_hint(*reason))]
-    Server {
-        /// The service name.
-        service: String,
-        /// iceoryx2's reason.
-        reason: ServerCreateError,
-    },
-}
-
-fn server_hint(e: ServerCreateError) -> &'static str {
-    match e {
-        ServerCreateError::ExceedsMaxSupportedServers => {
-            " (another executor already serves this cell)"
-        }
-        _ => "",
-    }
-}
+pub type ControlServerOpenError = ServerOpenError;
 
 /// Why a reply did not reach its client.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -679,6 +621,7 @@ mod tests {
     use super::*;
     use crate::ipc::ControlReplyCode;
     use crate::rt::{ControlOutcome, control_mailbox};
+    use std::thread;
 
     const MS: u64 = 1_000_000;
 

@@ -21,6 +21,7 @@ mod control;
 mod control_service;
 mod node;
 mod reap;
+mod request_response;
 mod table;
 mod table_service;
 mod telemetry_service;
@@ -40,6 +41,7 @@ pub use node::{
     table_service_name, telemetry_service_name,
 };
 pub use pmc_proto::telemetry::{TELEMETRY_SCHEMA_VERSION, TelemetrySample};
+pub use request_response::ServerOpenError;
 pub use table::{
     TABLE_IPC_SCHEMA_VERSION, TABLE_REASON_LEN, TableRejectCode, TableRejectReason, TableReply,
     TableRequestHeader,

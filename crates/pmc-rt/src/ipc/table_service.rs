@@ -8,25 +8,22 @@
 //! opens it, so a planner alone never leaves one behind.
 
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::thread;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use iceoryx2::active_request::ActiveRequest;
 use iceoryx2::port::client::RequestSendError;
 use iceoryx2::port::server::Server;
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::{Node, PortFactory};
-use iceoryx2::service::builder::request_response::{
-    RequestResponseOpenError, RequestResponseOpenOrCreateError,
-};
+use iceoryx2::service::builder::request_response::RequestResponseOpenError;
 use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::request_response::PortFactory as RequestResponseFactory;
-use iceoryx2::service::port_factory::server::ServerCreateError;
 
 use super::node::{
     CellNameError, IpcCleanup, NodeOpenError, PmcService, open_node, service_name,
     table_service_name,
 };
+use super::request_response::{NoReply, ServerOpenError, wait_for_reply};
 use super::table::{TABLE_IPC_SCHEMA_VERSION, TableRejectReason, TableReply, TableRequestHeader};
 use crate::table::{LookupTable, TableDecodeError, decode, encode};
 
@@ -38,12 +35,6 @@ pub(crate) const EXECUTOR_NODE: &str = "pmc-executor";
 /// Planners that may wait for an answer at the same time; one more is refused by iceoryx2
 /// (`ExceedsMaxSupportedClients`) and told the executor is busy.
 const MAX_CLIENTS: usize = 4;
-
-/// How often [`publish_table`] looks for the reply.
-const REPLY_POLL: Duration = Duration::from_millis(1);
-
-/// How often [`publish_table`], while waiting, checks that the executor's process is alive.
-const LIVENESS_CHECK: Duration = Duration::from_millis(100);
 
 type TableServerPort = Server<PmcService, [u8], TableRequestHeader, TableReply, ()>;
 type TableActiveRequest = ActiveRequest<PmcService, [u8], TableRequestHeader, TableReply, ()>;
@@ -279,8 +270,6 @@ pub fn publish_table_with_progress(
         return Err(no_executor());
     }
     progress(PublishStep::Sent { request_id });
-    let deadline = Instant::now() + timeout;
-    let mut next_liveness_check = Instant::now() + LIVENESS_CHECK;
     let receive = || {
         pending
             .receive()
@@ -290,38 +279,24 @@ pub fn publish_table_with_progress(
                 reason,
             })
     };
-    loop {
-        if let Some(reply) = receive()? {
+    let connected = || pending.is_connected() && factory.dynamic_config().number_of_servers() > 0;
+    match wait_for_reply(timeout, receive, connected, || {
+        node.try_cleanup_dead_nodes();
+    }) {
+        Ok(reply) => {
             progress(PublishStep::Replied { request_id });
-            return check_reply(reply, request_id, &service);
+            check_reply(reply, request_id, &service)
         }
-        // A server that drops the request closes the connection; one that dies holding it
-        // (SIGKILL, crash) leaves it open, so look for dead nodes now and then: removing the
-        // dead executor's node also removes its server from the service.
-        let now = Instant::now();
-        if now >= next_liveness_check {
-            next_liveness_check = now + LIVENESS_CHECK;
-            node.try_cleanup_dead_nodes();
-        }
-        if !pending.is_connected() || factory.dynamic_config().number_of_servers() == 0 {
-            // The reply may have arrived just before the server closed the request.
-            if let Some(reply) = receive()? {
-                progress(PublishStep::Replied { request_id });
-                return check_reply(reply, request_id, &service);
-            }
-            return Err(TablePublishError::ExecutorGone {
-                service,
-                request_id,
-            });
-        }
-        if now >= deadline {
-            return Err(TablePublishError::Timeout {
-                service,
-                request_id,
-                timeout_ms: timeout.as_millis(),
-            });
-        }
-        thread::sleep(REPLY_POLL.min(deadline - now));
+        Err(NoReply::Failed(e)) => Err(e),
+        Err(NoReply::Gone) => Err(TablePublishError::ExecutorGone {
+            service,
+            request_id,
+        }),
+        Err(NoReply::Timeout) => Err(TablePublishError::Timeout {
+            service,
+            request_id,
+            timeout_ms: timeout.as_millis(),
+        }),
     }
 }
 
@@ -350,41 +325,7 @@ fn check_reply(
 }
 
 /// Error of [`TableServer::open`].
-#[derive(Debug, thiserror::Error)]
-pub enum TableServerOpenError {
-    /// The cell name cannot name a service.
-    #[error(transparent)]
-    CellName(#[from] CellNameError),
-    /// No iceoryx2 node.
-    #[error(transparent)]
-    Node(#[from] NodeOpenError),
-    /// The service cannot be created or opened.
-    #[error("service {service}: cannot create or open it: {reason:?}")]
-    Service {
-        /// The service name.
-        service: String,
-        /// iceoryx2's reason.
-        reason: RequestResponseOpenOrCreateError,
-    },
-    /// The server port cannot be created; `ExceedsMaxSupportedServers` means another executor
-    /// already serves this cell.
-    #[error("service {service}: cannot create the server: {reason:?}{}", server_hint(*reason))]
-    Server {
-        /// The service name.
-        service: String,
-        /// iceoryx2's reason.
-        reason: ServerCreateError,
-    },
-}
-
-fn server_hint(e: ServerCreateError) -> &'static str {
-    match e {
-        ServerCreateError::ExceedsMaxSupportedServers => {
-            " (another executor already serves this cell)"
-        }
-        _ => "",
-    }
-}
+pub type TableServerOpenError = ServerOpenError;
 
 /// Error of [`TableServer::reply`].
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
