@@ -30,7 +30,7 @@ use super::node::{
     CellNameError, IpcCleanup, NodeOpenError, PmcService, control_service_name, open_node,
     service_name,
 };
-use super::request_response::{NoReply, ServerOpenError, wait_for_reply};
+use super::request_response::{NoReply, ServerOpenError, open_hint, wait_for_reply};
 use super::table_service::next_request_id;
 use crate::rt::{ControlCommand, ControlSender};
 use pmc_proto::telemetry::TelemetrySample;
@@ -134,18 +134,6 @@ pub enum ControlSendError {
         /// What is wrong with it.
         what: String,
     },
-}
-
-fn open_hint(e: RequestResponseOpenError) -> &'static str {
-    match e {
-        RequestResponseOpenError::IncompatibleRequestOrResponseType => {
-            " (the executor runs a pmc build with other payload types)"
-        }
-        RequestResponseOpenError::InsufficientPermissions => {
-            " (the executor runs as another user; see docs/ipc.md, Permissions)"
-        }
-        _ => "",
-    }
 }
 
 fn client_hint(e: ClientCreateError) -> &'static str {

@@ -4,7 +4,9 @@
 use std::thread;
 use std::time::{Duration, Instant};
 
-use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
+use iceoryx2::service::builder::request_response::{
+    RequestResponseOpenError, RequestResponseOpenOrCreateError,
+};
 use iceoryx2::service::port_factory::server::ServerCreateError;
 
 use super::node::{CellNameError, NodeOpenError};
@@ -47,6 +49,19 @@ fn server_hint(e: ServerCreateError) -> &'static str {
     match e {
         ServerCreateError::ExceedsMaxSupportedServers => {
             " (another executor already serves this cell)"
+        }
+        _ => "",
+    }
+}
+
+/// What a client's message adds to iceoryx2's reason for not opening a service.
+pub(crate) fn open_hint(e: RequestResponseOpenError) -> &'static str {
+    match e {
+        RequestResponseOpenError::IncompatibleRequestOrResponseType => {
+            " (the executor runs a pmc build with other payload types)"
+        }
+        RequestResponseOpenError::InsufficientPermissions => {
+            " (the executor runs as another user; see docs/ipc.md, Permissions)"
         }
         _ => "",
     }

@@ -23,7 +23,7 @@ use super::node::{
     CellNameError, IpcCleanup, NodeOpenError, PmcService, open_node, service_name,
     table_service_name,
 };
-use super::request_response::{NoReply, ServerOpenError, wait_for_reply};
+use super::request_response::{NoReply, ServerOpenError, open_hint, wait_for_reply};
 use super::table::{TABLE_IPC_SCHEMA_VERSION, TableRejectReason, TableReply, TableRequestHeader};
 use crate::table::{LookupTable, TableDecodeError, decode, encode};
 
@@ -129,18 +129,6 @@ pub enum TablePublishError {
         /// What is wrong with it.
         what: String,
     },
-}
-
-fn open_hint(e: RequestResponseOpenError) -> &'static str {
-    match e {
-        RequestResponseOpenError::IncompatibleRequestOrResponseType => {
-            " (the executor runs a pmc build with other payload types)"
-        }
-        RequestResponseOpenError::InsufficientPermissions => {
-            " (the executor runs as another user; see docs/ipc.md, Permissions)"
-        }
-        _ => "",
-    }
 }
 
 fn client_hint(e: ClientCreateError) -> &'static str {
