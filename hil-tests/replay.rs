@@ -58,6 +58,42 @@ fn replay(
     (out.status, stdout)
 }
 
+/// [`replay`], run again (at most twice more) when it failed in a run the guest stalled: the
+/// executor missed 10 or more deadlines, or drive-sim answered SYNCs in bursts (duplicate
+/// TPDOs). The twin cannot track through a stall of either process (a fresh-clone CI run: 49
+/// deadline misses, 70 duplicate TPDOs, 26 rad behind, drive-sim's following-error EMCY
+/// 0x8611), which says nothing about the table or the executor; a failure without a stall
+/// fails at once.
+fn replay_steady(
+    table: &std::path::Path,
+    cycles: u64,
+    cell: &std::path::Path,
+    extra: &[&std::ffi::OsStr],
+    bus: &str,
+) -> (std::process::ExitStatus, String) {
+    let mut tries = 1;
+    loop {
+        let (status, stdout) = replay(table, cycles, cell, extra, bus);
+        let summary: Option<serde_json::Value> = serde_json::from_str(stdout.trim()).ok();
+        let stalled = summary.as_ref().and_then(|s| {
+            let misses = s["deadline_misses"].as_u64()?;
+            let duplicates = s["tpdo_duplicate"].as_u64()?;
+            (misses >= 10 || duplicates > 0).then_some((misses, duplicates))
+        });
+        match stalled {
+            Some((misses, duplicates)) if !status.success() && tries < 3 => {
+                eprintln!(
+                    "replay failed in a stalled guest ({misses} deadline misses, {duplicates} \
+                     duplicate TPDOs): running it again ({} of 3)",
+                    tries + 1
+                );
+                tries += 1;
+            }
+            _ => return (status, stdout),
+        }
+    }
+}
+
 fn num(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
         .as_f64()
@@ -106,13 +142,21 @@ fn replay_of_the_1_hz_heuristic_table_matches_its_prediction() {
         .expect("pmc monitor starts");
     std::thread::sleep(std::time::Duration::from_millis(500));
 
-    let (status, stdout) = replay(&table_path, CYCLES, &cell_path, &[], &bus);
+    let (status, stdout) = replay_steady(&table_path, CYCLES, &cell_path, &[], &bus);
     // The monitor has seen the last sample by now (it polls every few ms); stop it.
     std::thread::sleep(std::time::Duration::from_millis(1000));
     // SAFETY: plain kill(2) on our own child's pid.
     unsafe { libc::kill(monitor.id() as libc::pid_t, libc::SIGTERM) };
     let _ = monitor.wait();
     let monitor_text = std::fs::read_to_string(&monitor_out).unwrap();
+    // A replay run again (replay_steady) restarts the executor: the monitor waits for
+    // telemetry anew and counts cycles from 0. Judge the last run's lines.
+    let monitor_text = monitor_text
+        .split("waiting for telemetry")
+        .filter(|part| part.lines().any(|l| l.starts_with("cycle ")))
+        .last()
+        .unwrap_or_default()
+        .to_string();
     eprintln!("--- pmc monitor --plain\n{monitor_text}");
     assert!(status.success(), "pmc replay failed: {status}");
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
@@ -440,7 +484,7 @@ fn replay_on_the_twin_shows_an_unknown_payload() {
     plan_1_hz("none", &heavy, &heavy_path);
 
     let twin = [std::ffi::OsStr::new("--twin-robot"), heavy.as_os_str()];
-    let (status, stdout) = replay(&sent_path, PAYLOAD_CYCLES, &cell_path, &twin, &bus);
+    let (status, stdout) = replay_steady(&sent_path, PAYLOAD_CYCLES, &cell_path, &twin, &bus);
     assert!(status.success(), "pmc replay failed: {status}");
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
     assert_eq!(s["plant"], "twin");
