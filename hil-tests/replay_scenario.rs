@@ -63,23 +63,41 @@ fn the_operators_day_transfers_to_the_start_stops_on_the_path_and_resumes() {
     plan_1_hz(&table);
     let power_on = START.map(|v| (v + 0.3).to_string()).join(",");
 
-    let out = Command::new(pmc())
-        .arg("replay")
-        .arg(&table)
-        .arg(format!("--power-on-rad={power_on}"))
-        .args(["--stop-on-path-at-s", &STOP_AT_S.to_string()])
-        .args(["--cycles", &CYCLES.to_string(), "--iface", IFACE, "--cell"])
-        .arg(&cell)
-        .args(["--plant", "ideal", "--json"])
-        .current_dir(manifest())
-        .output()
-        .expect("pmc replay runs");
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    eprintln!(
-        "--- pmc replay ({}) on {bus}\n{stdout}{}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
+    // A run that failed while the guest stalled (5 or more deadline misses, or drive-sim
+    // answering SYNCs in bursts) runs again, at most twice more: the transfer is time-optimal
+    // (500 rad/s, 0.12 s) and a stall puts the drives beyond their following-error window (a
+    // fresh-clone CI run: 7 misses, 48 duplicate TPDOs, EMCY 0x8611 in the transfer), which
+    // says nothing about the scenario. A failure without a stall fails at once.
+    let mut tries = 1;
+    let (out, stdout) = loop {
+        let out = Command::new(pmc())
+            .arg("replay")
+            .arg(&table)
+            .arg(format!("--power-on-rad={power_on}"))
+            .args(["--stop-on-path-at-s", &STOP_AT_S.to_string()])
+            .args(["--cycles", &CYCLES.to_string(), "--iface", IFACE, "--cell"])
+            .arg(&cell)
+            .args(["--plant", "ideal", "--json"])
+            .current_dir(manifest())
+            .output()
+            .expect("pmc replay runs");
+        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+        eprintln!(
+            "--- pmc replay ({}) on {bus}\n{stdout}{}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let summary: Option<serde_json::Value> = serde_json::from_str(stdout.trim()).ok();
+        let stalled = summary.as_ref().is_some_and(|s| {
+            s["deadline_misses"].as_u64().is_some_and(|m| m >= 5)
+                || s["tpdo_duplicate"].as_u64().is_some_and(|d| d > 0)
+        });
+        if out.status.success() || !stalled || tries >= 3 {
+            break (out, stdout);
+        }
+        tries += 1;
+        eprintln!("the replay failed in a stalled guest: running it again ({tries} of 3)");
+    };
     assert!(out.status.success(), "pmc replay failed: {}", out.status);
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
     let period_s = num(&s, "period_us") / 1e6;
