@@ -174,14 +174,23 @@ fn a_killed_executor_is_caught_by_every_drives_heartbeat_watch_with_emcy_8130_an
     let dump = Candump::start(&dir.0);
     let mut exec = executor(&cell, &table, None);
     dump.wait_syncs(50);
-    // Every drive in Operation Enabled, by its own TPDOs on the wire.
-    let frames = dump.frames();
-    for n in 1..=4u8 {
-        let sw = frames.iter().rev().find_map(|f| tpdo_statusword(f, n));
-        assert!(
-            sw.is_some_and(operation_enabled),
-            "node {n} not in Operation Enabled before the kill: {sw:x?}"
-        );
+    // Every drive in Operation Enabled, by its own TPDOs on the wire. Waited for, not read
+    // after a fixed count of SYNCs: a fresh-clone CI run's guest stalled drive-sim there, and
+    // node 1's last TPDO after 50 SYNCs still said Switched On (0x233).
+    let t0 = std::time::Instant::now();
+    loop {
+        let frames = dump.frames();
+        let states: Vec<Option<u16>> = (1..=4u8)
+            .map(|n| frames.iter().rev().find_map(|f| tpdo_statusword(f, n)))
+            .collect();
+        if states.iter().all(|sw| sw.is_some_and(operation_enabled)) {
+            break;
+        }
+        if t0.elapsed() > std::time::Duration::from_secs(20) {
+            let _ = exec.kill();
+            panic!("not every node in Operation Enabled before the kill: {states:x?}");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
     exec.kill().unwrap();
     let _ = exec.wait();
