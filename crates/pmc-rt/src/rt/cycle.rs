@@ -2312,19 +2312,24 @@ mod tests {
             Some(ControlOutcome::Accepted)
         );
         assert_eq!(tel(&rig).speed_rate, 1.0);
-        // A moving-at-start table cannot hold at its cycle's end.
+        // A table moving at its start never runs (refused at the switch), so
+        // `NoRestAtCycleEnd` is a guard the switch rules keep from being reached.
         let mut rig = Rig::new();
         rig.tx
             .offer(TableOffer::new(wave(13, START, 0.5, true, 50)))
             .unwrap();
-        rig.status = [SW_OE; 4];
         rig.step();
-        if tel(&rig).table_id == 13 {
-            assert_eq!(
-                command(&mut rig, ControlCommand::StopAtCycleEnd),
-                Some(ControlOutcome::NoRestAtCycleEnd)
-            );
-        }
+        assert_eq!(
+            rig.tx.outcome(),
+            Some(TableOutcome::Refused {
+                seq: 1,
+                reason: SwitchRefusal::NewNotAtRest { motor: 0 }
+            })
+        );
+        assert_eq!(
+            command(&mut rig, ControlCommand::StopAtCycleEnd),
+            Some(ControlOutcome::NotRunning)
+        );
     }
 
     #[test]
