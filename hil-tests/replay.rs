@@ -414,23 +414,6 @@ fn record_captures_every_frame_on_the_bus_as_candump_sees_it() {
     );
 }
 
-/// `pmc plan --freq 1 --method METHOD` on `robot` into `out`.
-fn plan_1_hz(method: &str, robot: &std::path::Path, out: &std::path::Path) {
-    let plan = Command::new(pmc())
-        .args(["plan", "--freq", "1", "--method", method, "--robot"])
-        .arg(robot)
-        .arg("--out")
-        .arg(out)
-        .current_dir(manifest())
-        .output()
-        .expect("pmc plan runs");
-    assert!(
-        plan.status.success(),
-        "pmc plan: {}",
-        String::from_utf8_lossy(&plan.stderr)
-    );
-}
-
 /// The peak of |tau_ff| per motor over what the executor sends of a table file at the ticks
 /// of one cycle (the feed-forward of each period's middle).
 fn peaks_at_ticks(path: &std::path::Path, period_s: f64) -> [f64; 4] {

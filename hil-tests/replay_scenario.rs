@@ -19,7 +19,7 @@
 mod common;
 use common::*;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::Command;
 
 const CYCLES: u64 = 3;
@@ -38,21 +38,6 @@ fn num(v: &serde_json::Value, key: &str) -> f64 {
         .unwrap_or_else(|| panic!("summary has no number {key:?}: {v}"))
 }
 
-/// `pmc plan --freq 1 --method heuristic --out OUT`.
-fn plan_1_hz(out: &Path) {
-    let plan = Command::new(pmc())
-        .args(["plan", "--freq", "1", "--method", "heuristic", "--out"])
-        .arg(out)
-        .current_dir(manifest())
-        .output()
-        .expect("pmc plan runs");
-    assert!(
-        plan.status.success(),
-        "pmc plan: {}",
-        String::from_utf8_lossy(&plan.stderr)
-    );
-}
-
 #[test]
 #[ignore = "needs a CAN bus"]
 fn the_operators_day_transfers_to_the_start_stops_on_the_path_and_resumes() {
@@ -60,7 +45,7 @@ fn the_operators_day_transfers_to_the_start_stops_on_the_path_and_resumes() {
     let dir = TempDir::new("day");
     let cell = cell_toml(&dir.0, &[]);
     let table = dir.0.join("T.pmct");
-    plan_1_hz(&table);
+    plan_1_hz("heuristic", &manifest().join("rt-config/pmc.toml"), &table);
     let power_on = START.map(|v| (v + 0.3).to_string()).join(",");
 
     // A run that failed while the guest stalled (5 or more deadline misses, or drive-sim

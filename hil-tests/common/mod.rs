@@ -242,3 +242,20 @@ impl Drop for DriveSim {
         let _ = self.0.wait();
     }
 }
+
+/// `pmc plan --freq 1 --method METHOD` on `robot` into `out`.
+pub fn plan_1_hz(method: &str, robot: &std::path::Path, out: &std::path::Path) {
+    let plan = std::process::Command::new(env!("CARGO_BIN_EXE_pmc"))
+        .args(["plan", "--freq", "1", "--method", method, "--robot"])
+        .arg(robot)
+        .arg("--out")
+        .arg(out)
+        .current_dir(manifest())
+        .output()
+        .expect("pmc plan runs");
+    assert!(
+        plan.status.success(),
+        "pmc plan: {}",
+        String::from_utf8_lossy(&plan.stderr)
+    );
+}
