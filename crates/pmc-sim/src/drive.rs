@@ -499,9 +499,15 @@ enum HeartbeatMonitor {
 /// The SYNC periods the master skipped before a SYNC that came `interval` after the one
 /// before, as the drives of one twin judge it together (docs/drive-sim.md, "Skipped SYNCs on
 /// the twin"). The time says how many periods passed, `round(interval / T) - 1`, but a SYNC
-/// sent late and the next on time look the same; so the fastest drive's targets decide: the
-/// periods count if its new target fits them better than it fits none. With no drive moving,
-/// the time alone decides. At most [`MAX_EXTRAPOLATED_SYNCS`].
+/// sent late and the next on time look the same; so the fastest drive's targets decide, with
+/// evidence: no period skipped misses its new target by half a step or more, and the skipped
+/// periods fit it twice as well (a lone drive asks four times, [`SimDrive::missed_syncs`]; the
+/// twin's time has said how many periods already, and two skipped in the 1 Hz heuristic
+/// table's sharp turn at 10 ms fit 3.7 times better, a late SYNC there at most 1.13). With
+/// no drive moving (a step under [`BRIDGE_MIN_STEP_COUNTS`]) nothing is bridged: the time alone
+/// cannot tell a skip from a late SYNC, and a bridged period nobody skipped hands the robot a
+/// period of feed-forward too many, where the cycle's rests start their accelerations
+/// (`a_late_sync_is_no_skip_even_at_rest`). At most [`MAX_EXTRAPOLATED_SYNCS`].
 pub(crate) fn twin_skipped_syncs(drives: &[SimDrive], interval: Duration) -> u64 {
     let Some(first) = drives.first() else {
         return 0;
@@ -516,14 +522,12 @@ pub(crate) fn twin_skipped_syncs(drives: &[SimDrive], interval: Duration) -> u64
         .filter_map(|d| d.skip_residuals(by_time))
         .max_by(|a, b| a.2.total_cmp(&b.2));
     match fastest {
-        Some((with, without, step)) if step >= BRIDGE_MIN_STEP_COUNTS => {
-            if with < without {
-                by_time
-            } else {
-                0
-            }
+        Some((with, without, step))
+            if step >= BRIDGE_MIN_STEP_COUNTS && without > 0.5 * step && 2.0 * with < without =>
+        {
+            by_time
         }
-        _ => by_time,
+        _ => 0,
     }
 }
 

@@ -79,6 +79,19 @@ fn stream_skipping(
     cycles: u32,
     skips: &[u32],
 ) -> Vec<Tick> {
+    stream_stamped(sim, cell, table, cycles, skips, &|_| Duration::ZERO)
+}
+
+/// [`stream_skipping`], each period's frames stamped `late(k)` after the period's tick: a
+/// master (or a guest) that sends late without skipping anything.
+fn stream_stamped(
+    sim: &mut DriveSim,
+    cell: &CellConfig,
+    table: &LookupTable,
+    cycles: u32,
+    skips: &[u32],
+    late: &dyn Fn(u32) -> Duration,
+) -> Vec<Tick> {
     let period = Duration::from_micros(cell.rt.period_us.into());
     let mut now = Duration::ZERO;
     sim.on_tick(now);
@@ -126,9 +139,9 @@ fn stream_skipping(
                 target_position_counts: d.units.rad_to_counts(sp.psi[j]).unwrap(),
                 torque_offset_permille: offset,
             };
-            sim.on_frame(&rpdo.encode(d.node_id), now);
+            sim.on_frame(&rpdo.encode(d.node_id), now + late(k));
         }
-        let frames = sim.on_frame(&encode_sync(), now);
+        let frames = sim.on_frame(&encode_sync(), now + late(k));
         let tpdos: Vec<Tpdo1> = frames
             .iter()
             .filter_map(|f| match decode_frame(f) {
@@ -309,6 +322,30 @@ fn skipped_syncs_are_bridged_by_all_four_drives_together() {
     let second = &ticks[ticks.len() - 500..];
     let tracking = second
         .iter()
+        .flat_map(|t| (0..4).map(move |j| (t.tau[j] - t.tau_ff[j]).abs()))
+        .fold(0.0, f64::max);
+    assert!(tracking < 0.05 * peak(&table), "tracking {tracking} N m");
+}
+
+/// A SYNC that comes a whole period late, and the next on time, is no skip: the targets say
+/// so, also where every motor is slow (at the cycle's rests, where the time alone once decided
+/// and a late SYNC in a loaded guest bridged a period nobody skipped: a period of feed-forward
+/// too many, 0.21 N m of settled tracking torque on psi_1L in a 10 ms hil replay). Every 7th
+/// period of two 1 Hz heuristic cycles at 10 ms is late by one period.
+#[test]
+fn a_late_sync_is_no_skip_even_at_rest() {
+    let table = table(1.0, Method::Heuristic);
+    let cell = cell_at(10_000);
+    let period = Duration::from_micros(cell.rt.period_us.into());
+    let mut sim = twin_on(pmc().robot, &cell);
+    let late = |k: u32| if k % 7 == 3 { period } else { Duration::ZERO };
+    let ticks = stream_stamped(&mut sim, &cell, &table, 2, &[], &late);
+    for d in sim.drives() {
+        assert_eq!(d.syncs_missed(), 0, "node {}", d.node());
+    }
+    let tracking = ticks
+        .iter()
+        .skip(ticks.len() / 2)
         .flat_map(|t| (0..4).map(move |j| (t.tau[j] - t.tau_ff[j]).abs()))
         .fold(0.0, f64::max);
     assert!(tracking < 0.05 * peak(&table), "tracking {tracking} N m");
