@@ -715,8 +715,17 @@ impl Accumulator {
         // TABLE's ticks only: not a transfer before it (--power-on-rad).
         let active =
             s.flags & FLAG_TABLE_ACTIVE != 0 && s.table_id != 0 && s.table_id == self.table_id;
-        // The TPDO read at tick k + 1 answers the setpoint of tick k.
-        if let Some(p) = self.prev.filter(|p| p.tick + 1 == s.tick)
+        // The TPDO read at tick k + 1 answers the setpoint of tick k; after skipped ticks (no
+        // SYNC, no setpoint, no sample) the first TPDO read answers the last setpoint sent. A
+        // gap the deadline misses do not explain is samples this subscriber lost: no pair.
+        // (Judging only k, k + 1 left the torque right after a skip out of the least margin,
+        // which `pmc monitor` on the same telemetry showed: 2.39 N m against 3.05 N m in a
+        // fresh-clone CI run.)
+        let answers = |p: &TelemetrySample| {
+            s.tick > p.tick
+                && s.tick - p.tick - 1 == s.deadline_misses.saturating_sub(p.deadline_misses)
+        };
+        if let Some(p) = self.prev.filter(answers)
             && active
         {
             self.seen_margin = true;
@@ -1187,6 +1196,36 @@ mod tests {
                 (m.max_settled_tracking_torque_nm - 0.2).abs() < 1e-12,
                 "{m:?}"
             );
+        }
+    }
+    /// The tick after a skipped one (a gap the deadline misses explain) answers the last
+    /// setpoint sent: it is judged, and its torque is in the least margin, as `pmc monitor`
+    /// shows it from the same telemetry. A gap they do not explain (samples lost here) pairs
+    /// nothing: which setpoint its TPDO answers is unknown.
+    #[test]
+    fn the_tick_after_a_skip_answers_the_last_setpoint_and_a_lost_sample_pairs_nothing() {
+        let with_margin = |tick, misses, u: f64, margin| TelemetrySample {
+            margin_nm: [margin; 4],
+            ..sample(tick, misses, 1_000, u)
+        };
+        let mut acc = accumulator();
+        for tick in 1..=5 {
+            acc.add(&with_margin(tick, 0, 0.1, 2.0));
+        }
+        // Tick 6 skipped: tick 7 answers tick 5's setpoint, with a recovering torque.
+        acc.add(&with_margin(7, 1, 1.5, 0.5));
+        let s = acc.finish();
+        assert_eq!(s.streamed_ticks, 6);
+        for m in &s.motors {
+            assert_eq!(m.least_margin_nm, 0.5, "{m:?}");
+            assert!((m.max_tracking_torque_nm - 1.5).abs() < 1e-12, "{m:?}");
+        }
+        // Ticks 8 and 9 lost by the subscriber (no deadline miss more): tick 10 pairs nothing.
+        acc.add(&with_margin(10, 1, 3.0, 0.1));
+        let s = acc.finish();
+        for m in &s.motors {
+            assert_eq!(m.least_margin_nm, 0.5, "{m:?}");
+            assert!((m.max_tracking_torque_nm - 1.5).abs() < 1e-12, "{m:?}");
         }
     }
 }
