@@ -577,6 +577,23 @@ fn restart_index(dump: &[Dumped]) -> Option<usize> {
 
 // --- 7. the executor killed and restarted --------------------------------------------------------
 
+/// The restarted executor's periods: long enough for the hold to settle on a loaded guest (the
+/// test waits up to 20 s for it) and for table b to run after it.
+const SECOND_CYCLES: u32 = 1000;
+
+/// A child killed (SIGKILL) and reaped when dropped: a failed test leaves no executor running
+/// on the bus for the next one.
+struct KillOnDrop(Option<std::process::Child>);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.0.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
 #[test]
 #[ignore = "needs a CAN bus"]
 fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_drives() {
@@ -605,13 +622,14 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
             "--iface",
             IFACE,
             "--cycles",
-            "400",
+            &SECOND_CYCLES.to_string(),
         ])
         .current_dir(manifest())
         .stdout(Stdio::piped())
         .stderr(std::fs::File::create(&log).unwrap())
         .spawn()
         .unwrap();
+    let mut second = KillOnDrop(Some(second));
     // The hold: each drive's position actual once it has settled in Operation Enabled (0x1237)
     // after the second executor's start-up, read from the wire. The executor holds with the
     // static torque of the pose it found (docs/rt.md, "The hold"), but the twin's robot may
@@ -625,7 +643,7 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         let d = dump.frames();
         let found = restart_index(&d).map(|r| {
             (0..4)
-                .filter_map(move |j| {
+                .filter_map(|j| {
                     let p: Vec<i64> = d[r..]
                         .iter()
                         .filter(|f| f.1 == 0x181 + j && f.2.len() == 8 && f.2[..2] == [0x37, 0x12])
@@ -640,12 +658,36 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         if let Some(c) = found.filter(|c| c.len() == 4) {
             break [c[0], c[1], c[2], c[3]];
         }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "the drives were not enabled again"
-        );
+        let ended = second.0.as_mut().and_then(|c| c.try_wait().ok().flatten());
+        if ended.is_some() || t0.elapsed() > Duration::from_secs(20) {
+            // What the wire and the executor said, for the next one who reads this failure.
+            drop(second);
+            let tail = |id: u16| -> Vec<String> {
+                let after = restart_index(&d).unwrap_or(d.len());
+                let p: Vec<&Dumped> = d[after..].iter().filter(|f| f.1 == id).collect();
+                p[p.len().saturating_sub(5)..]
+                    .iter()
+                    .map(|f| format!("{:02X?}", f.2))
+                    .collect()
+            };
+            panic!(
+                "the drives were not enabled again and settled (30 TPDOs within 10 counts in \
+                 Operation Enabled, 0x1237) in {:?}; second executor {ended:?}; restart at frame \
+                 {:?} of {}; last TPDOs after it: 0x181 {:?} 0x182 {:?} 0x183 {:?} 0x184 {:?}\n\
+                 --- second executor's log\n{}",
+                t0.elapsed(),
+                restart_index(&d),
+                d.len(),
+                tail(0x181),
+                tail(0x182),
+                tail(0x183),
+                tail(0x184),
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+        }
         std::thread::sleep(Duration::from_millis(20));
     };
+    let second = second.0.take().expect("the second executor");
     let here: [f64; 4] =
         std::array::from_fn(|j| counts[j] as f64 * std::f64::consts::TAU / 131_072.0);
     let pb = write_table(&dir.0, "b", &wave(0xB, here, 0.1, 16));
@@ -698,7 +740,9 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
         second.stderr
     );
     assert!(
-        second.stdout.contains("400 in Operation Enabled"),
+        second
+            .stdout
+            .contains(&format!("{SECOND_CYCLES} in Operation Enabled")),
         "{}",
         second.stdout
     );
