@@ -29,6 +29,17 @@ report() { # on exit, success or not: the table of step times, then the verdict
 }
 trap report EXIT
 
+# A tree with no build yet (a fresh clone: CI) is built once from scratch, where incremental
+# compilation only writes caches nobody reads: without them the workspace crates' test build
+# took 191 s instead of 243 s (docs/hil.md, "How long CI takes"). A tree that has a build keeps
+# cargo's default, so the next `cargo test` by hand does not rebuild everything; switching
+# between the two settings rebuilds the workspace crates. CARGO_INCREMENTAL set by the caller
+# wins.
+if [ -z "${CARGO_INCREMENTAL:-}" ] && [ ! -e "${CARGO_TARGET_DIR:-target}/debug" ]; then
+  export CARGO_INCREMENTAL=0
+  echo "run-tests.sh: no build in ${CARGO_TARGET_DIR:-target} yet: building without incremental caches (CARGO_INCREMENTAL=0)"
+fi
+
 step "set-up: Debian packages, UML guest, cargo-fuzz, Python readers (scripts/install-test-deps.sh)"
 bash scripts/install-test-deps.sh
 
