@@ -19,7 +19,7 @@ use common::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use peppermill::{
     CanFrame, CanMessage, LookupTable, Nmt, NmtCommand, Rpdo1, SdoRequest, decode_frame,
@@ -494,34 +494,11 @@ fn a_published_table_switches_in_at_a_boundary_and_a_foreign_pose_is_rejected() 
         .stderr(Stdio::piped())
         .spawn()
         .expect("pmc executor runs");
-    let publish = |p: &Path| {
-        let out = Command::new(env!("CARGO_BIN_EXE_pmc"))
-            .args(["publish", "--cell"])
-            .arg(&cell)
-            .args(["--timeout-ms", "3000"])
-            .arg(p)
-            .current_dir(manifest())
-            .output()
-            .expect("pmc publish runs");
-        let text = format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        eprintln!("--- pmc publish {} ({})\n{text}", p.display(), out.status);
-        (out.status.success(), text)
-    };
-    // The executor needs its start-up and the enable sequence first; publish retries while
-    // the service is not there yet.
-    let t0 = Instant::now();
-    let (ok_b, text_b) = loop {
-        std::thread::sleep(Duration::from_millis(300));
-        let r = publish(&paths[1]);
-        if r.0 || !r.1.contains("no executor") || t0.elapsed() > Duration::from_secs(10) {
-            break r;
-        }
-    };
-    let (ok_c, text_c) = publish(&paths[2]);
+    // The executor needs its start-up and the enable sequence first, and its preloaded table a
+    // is pending until the drives hold its start: b is published again while the executor says
+    // to wait, and so is c (b pending until a's cycle boundary).
+    let (ok_b, text_b) = publish_when_taken(&cell, &paths[1]);
+    let (ok_c, text_c) = publish_when_taken(&cell, &paths[2]);
     let out = exec.wait_with_output().unwrap();
     drop(sim);
     let dump = dump.finish();

@@ -691,31 +691,7 @@ fn a_killed_executor_restarts_cleans_its_stale_iceoryx2_node_and_re_enables_the_
     let here: [f64; 4] =
         std::array::from_fn(|j| counts[j] as f64 * std::f64::consts::TAU / 131_072.0);
     let pb = write_table(&dir.0, "b", &wave(0xB, here, 0.1, 16));
-    let publish = |p: &Path| {
-        let out = Command::new(pmc())
-            .args(["publish", "--cell"])
-            .arg(&cell)
-            .args(["--timeout-ms", "3000"])
-            .arg(p)
-            .current_dir(manifest())
-            .output()
-            .unwrap();
-        let text = format!(
-            "{}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        );
-        eprintln!("--- pmc publish ({})\n{text}", out.status);
-        (out.status.success(), text)
-    };
-    let t0 = Instant::now();
-    let (ok, text) = loop {
-        let r = publish(&pb);
-        if r.0 || !r.1.contains("no executor") || t0.elapsed() > Duration::from_secs(10) {
-            break r;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let (ok, text) = publish_when_taken(&cell, &pb);
     let out = second.wait_with_output().unwrap();
     let second = Run {
         ok: out.status.success(),

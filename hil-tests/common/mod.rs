@@ -208,6 +208,50 @@ pub fn spawn_executor(
         .expect("pmc executor runs")
 }
 
+/// `pmc publish --cell CELL --timeout-ms 3000 --progress TABLE`, printed; `(accepted, stdout +
+/// stderr)`.
+pub fn publish(cell: &Path, table: &Path) -> (bool, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pmc"))
+        .args(["publish", "--cell"])
+        .arg(cell)
+        .args(["--timeout-ms", "3000", "--progress"])
+        .arg(table)
+        // No error backtrace (anyhow's, which RUST_BACKTRACE=1 turns on): resolving one in
+        // this debug build took the guest about 5 s, and the retries below ran out of time
+        // while the executor was up. A panic's backtrace is unaffected.
+        .env("RUST_LIB_BACKTRACE", "0")
+        .current_dir(manifest())
+        .output()
+        .expect("pmc publish runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!(
+        "--- pmc publish {} ({})\n{text}",
+        table.display(),
+        out.status
+    );
+    (out.status.success(), text)
+}
+
+/// [`publish`] again (every 300 ms, for up to 10 s) while the answer says to wait: no executor
+/// serves the table service yet (its start-up), or it is `Busy` ("try again": a switch is
+/// pending, such as its preloaded table while a loaded guest's drives are still enabling, seen
+/// in a fresh-clone CI run). Any other answer, accepted or not, is the answer.
+pub fn publish_when_taken(cell: &Path, table: &Path) -> (bool, String) {
+    let t0 = Instant::now();
+    loop {
+        let (ok, text) = publish(cell, table);
+        let wait = text.contains("no executor") || text.contains("try again");
+        if ok || !wait || t0.elapsed() > Duration::from_secs(10) {
+            return (ok, text);
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    }
+}
+
 /// Node `n`.
 pub fn node(n: u8) -> NodeId {
     NodeId::new(n).unwrap()
