@@ -219,22 +219,45 @@ fn power_on_away_move_to_start_cycles_stop_on_path_resume_override_stop_at_end_p
     watch.until("five cycles of the table", |s| {
         s.table_id == TABLE_ID && s.table_cycle >= 5
     });
-    // Stop on the path mid-cycle, hold, resume.
-    watch.until("mid-cycle", |s| {
-        s.table_id == TABLE_ID && s.t_cycle_s > 0.35 * cycle_s && s.t_cycle_s < 0.45 * cycle_s
-    });
-    ctl(&cell_arg, &["stop"]);
-    let stopped = watch.until("stopped on the path", |s| s.path_state == PATH_STOPPED);
-    assert!(
-        stopped.t_cycle_s > 0.3 * cycle_s && stopped.t_cycle_s < 0.9 * cycle_s,
-        "the stop was mid-cycle: {}",
-        stopped.t_cycle_s
-    );
-    thread::sleep(Duration::from_millis(300));
-    ctl(&cell_arg, &["resume"]);
-    let resumed = watch.until("back on the schedule", |s| {
-        s.path_state == PATH_ON_SCHEDULE && s.speed_rate == 1.0
-    });
+    // Stop on the path mid-cycle, hold, resume. `pmc ctl stop` is sent once telemetry says
+    // mid-cycle; a loaded guest can start the ctl process so late that the stop lands in the
+    // next cycle (seen: at rest again 0.21 T into it). Such a stop is still a stop on the path
+    // (the wire checks below judge every one), but not the one asked for: resume and stop at
+    // the next mid-cycle, at most three tries.
+    let mut tries = 0;
+    let (stopped, resumed) = loop {
+        tries += 1;
+        watch.until("mid-cycle", |s| {
+            s.table_id == TABLE_ID
+                && s.path_state == PATH_ON_SCHEDULE
+                && s.t_cycle_s > 0.35 * cycle_s
+                && s.t_cycle_s < 0.45 * cycle_s
+        });
+        ctl(&cell_arg, &["stop"]);
+        let stopped = watch.until("stopped on the path", |s| s.path_state == PATH_STOPPED);
+        let mid = stopped.t_cycle_s > 0.3 * cycle_s && stopped.t_cycle_s < 0.9 * cycle_s;
+        assert!(
+            mid || tries < 3,
+            "the stop was mid-cycle in none of 3 tries: the last at {} s of {cycle_s} s",
+            stopped.t_cycle_s
+        );
+        if !mid {
+            eprintln!(
+                "the stop came to rest at {} s of the {cycle_s} s cycle, not mid-cycle (the \
+                 command came late): resume and stop again ({} of 3)",
+                stopped.t_cycle_s,
+                tries + 1
+            );
+        }
+        thread::sleep(Duration::from_millis(300));
+        ctl(&cell_arg, &["resume"]);
+        let resumed = watch.until("back on the schedule", |s| {
+            s.path_state == PATH_ON_SCHEDULE && s.speed_rate == 1.0 && s.tick > stopped.tick
+        });
+        if mid {
+            break (stopped, resumed);
+        }
+    };
     // Override 0.5 for one whole cycle.
     ctl(&cell_arg, &["override", "0.5"]);
     let slow = watch.until("at half speed", |s| s.speed_rate == 0.5);
