@@ -503,7 +503,7 @@ enum HeartbeatMonitor {
 /// evidence: no period skipped misses its new target by half a step or more, and the skipped
 /// periods fit it twice as well (a lone drive asks four times, [`SimDrive::missed_syncs`]; the
 /// twin's time has said how many periods already, and two skipped in the 1 Hz heuristic
-/// table's sharp turn at 10 ms fit less than four times better,
+/// table's sharp turn at 10 ms are not found with four times:
 /// `skips_in_a_sharp_turn_at_10_ms_cost_tracking_torque`). With
 /// no drive moving (a step under [`BRIDGE_MIN_STEP_COUNTS`]) nothing is bridged: the time alone
 /// cannot tell a skip from a late SYNC, and a bridged period nobody skipped hands the robot a
