@@ -19,18 +19,11 @@
 mod common;
 use common::*;
 
-use std::path::PathBuf;
-use std::process::Command;
-
 const CYCLES: u64 = 3;
 /// When the stop is sent, after the table's start (s).
 const STOP_AT_S: f64 = 0.4;
 /// How far from the table's path the stop may take the plate (m for x, y, z, rad for phi).
 const PATH_DEVIATION_MAX: f64 = 1e-4;
-
-fn pmc() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_pmc"))
-}
 
 fn num(v: &serde_json::Value, key: &str) -> f64 {
     v[key]
@@ -48,42 +41,19 @@ fn the_operators_day_transfers_to_the_start_stops_on_the_path_and_resumes() {
     plan_1_hz("heuristic", &manifest().join("rt-config/pmc.toml"), &table);
     let power_on = START.map(|v| (v + 0.3).to_string()).join(",");
 
-    // A run that failed while the guest stalled (5 or more deadline misses, or drive-sim
-    // answering SYNCs in bursts) runs again, at most twice more: the transfer is time-optimal
-    // (500 rad/s, 0.12 s) and a stall puts the drives beyond their following-error window (a
-    // fresh-clone CI run: 7 misses, 48 duplicate TPDOs, EMCY 0x8611 in the transfer), which
-    // says nothing about the scenario. A failure without a stall fails at once.
-    let mut tries = 1;
-    let (out, stdout) = loop {
-        let out = Command::new(pmc())
-            .arg("replay")
-            .arg(&table)
-            .arg(format!("--power-on-rad={power_on}"))
-            .args(["--stop-on-path-at-s", &STOP_AT_S.to_string()])
-            .args(["--cycles", &CYCLES.to_string(), "--iface", IFACE, "--cell"])
-            .arg(&cell)
-            .args(["--plant", "ideal", "--json"])
-            .current_dir(manifest())
-            .output()
-            .expect("pmc replay runs");
-        let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-        eprintln!(
-            "--- pmc replay ({}) on {bus}\n{stdout}{}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let summary: Option<serde_json::Value> = serde_json::from_str(stdout.trim()).ok();
-        let stalled = summary.as_ref().is_some_and(|s| {
-            s["deadline_misses"].as_u64().is_some_and(|m| m >= 5)
-                || s["tpdo_duplicate"].as_u64().is_some_and(|d| d > 0)
-        });
-        if out.status.success() || !stalled || tries >= 3 {
-            break (out, stdout);
-        }
-        tries += 1;
-        eprintln!("the replay failed in a stalled guest: running it again ({tries} of 3)");
-    };
-    assert!(out.status.success(), "pmc replay failed: {}", out.status);
+    // A run that failed while the guest stalled runs again, at most twice more
+    // (`common::replay_steady`): the transfer is time-optimal (500 rad/s, 0.12 s) and a stall
+    // puts the drives beyond their following-error window, which says nothing about the
+    // scenario. A failure without a stall fails at once.
+    let power_on = format!("--power-on-rad={power_on}");
+    let stop_at = STOP_AT_S.to_string();
+    let extra = ["--stop-on-path-at-s", &stop_at, "--plant", "ideal"];
+    let extra: Vec<&std::ffi::OsStr> = std::iter::once(power_on.as_str())
+        .chain(extra)
+        .map(std::ffi::OsStr::new)
+        .collect();
+    let (status, stdout) = replay_steady(&table, CYCLES, &cell, &extra, &bus);
+    assert!(status.success(), "pmc replay failed: {status}");
     let s: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
     let period_s = num(&s, "period_us") / 1e6;
 

@@ -303,3 +303,68 @@ pub fn plan_1_hz(method: &str, robot: &std::path::Path, out: &std::path::Path) {
         String::from_utf8_lossy(&plan.stderr)
     );
 }
+
+/// `pmc replay TABLE --cycles N --iface IFACE --cell CELL EXTRA --json`, its output printed;
+/// its exit status and stdout.
+pub fn replay(
+    table: &std::path::Path,
+    cycles: u64,
+    cell: &std::path::Path,
+    extra: &[&std::ffi::OsStr],
+    bus: &str,
+) -> (std::process::ExitStatus, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_pmc"))
+        .arg("replay")
+        .arg(table)
+        .args(["--cycles", &cycles.to_string(), "--iface", IFACE, "--cell"])
+        .arg(cell)
+        .args(extra)
+        .arg("--json")
+        .current_dir(manifest())
+        .output()
+        .expect("pmc replay runs");
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    eprintln!(
+        "--- pmc replay ({}) on {bus}\n{stdout}{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status, stdout)
+}
+
+/// [`replay`], run again (at most twice more) when it failed in a run the guest stalled: the
+/// executor missed 5 or more deadlines, or drive-sim answered SYNCs in bursts (duplicate
+/// TPDOs; the replay scenario's transfer failed so in a fresh-clone CI run: 7 misses, 48
+/// duplicate TPDOs, EMCY 0x8611 in its 500 rad/s transfer). The twin cannot track through a stall of either process (a fresh-clone CI run: 49
+/// deadline misses, 70 duplicate TPDOs, 26 rad behind, drive-sim's following-error EMCY
+/// 0x8611), which says nothing about the table or the executor; a failure without a stall
+/// fails at once.
+pub fn replay_steady(
+    table: &std::path::Path,
+    cycles: u64,
+    cell: &std::path::Path,
+    extra: &[&std::ffi::OsStr],
+    bus: &str,
+) -> (std::process::ExitStatus, String) {
+    let mut tries = 1;
+    loop {
+        let (status, stdout) = replay(table, cycles, cell, extra, bus);
+        let summary: Option<serde_json::Value> = serde_json::from_str(stdout.trim()).ok();
+        let stalled = summary.as_ref().and_then(|s| {
+            let misses = s["deadline_misses"].as_u64()?;
+            let duplicates = s["tpdo_duplicate"].as_u64()?;
+            (misses >= 5 || duplicates > 0).then_some((misses, duplicates))
+        });
+        match stalled {
+            Some((misses, duplicates)) if !status.success() && tries < 3 => {
+                eprintln!(
+                    "replay failed in a stalled guest ({misses} deadline misses, {duplicates} \
+                     duplicate TPDOs): running it again ({} of 3)",
+                    tries + 1
+                );
+                tries += 1;
+            }
+            _ => return (status, stdout),
+        }
+    }
+}
