@@ -215,6 +215,7 @@ fn check_monitor_lines(text: &str, s: &serde_json::Value) {
     );
     let peak = 3.8;
     let mut least_pct = [f64::INFINITY; 4];
+    let mut misses_before = 0;
     for (k, line) in cycles.iter().enumerate() {
         let fields: Vec<&str> = line.split(" | ").collect();
         assert_eq!(fields.len(), 6, "{line}");
@@ -230,11 +231,23 @@ fn check_monitor_lines(text: &str, s: &serde_json::Value) {
             fields[2].starts_with("least ") && fields[2].ends_with(" N m"),
             "{line}"
         );
+        // The run's deadline misses so far: the count only grows.
         let misses: u64 = fields[3].strip_prefix("misses ").unwrap().parse().unwrap();
-        assert!(misses <= num(s, "deadline_misses") as u64, "{line}");
+        assert!(
+            misses >= misses_before && misses <= num(s, "deadline_misses") as u64,
+            "{line}"
+        );
         assert!(fields[4].starts_with("missed-samples "), "{line}");
-        // 0.2 x 3.8 N m is the warning threshold; the replay's least margin is far above it.
-        assert_eq!(fields[5], "OK", "{line}");
+        // 0.2 x 3.8 N m is the warning threshold; the table's least margin, 87 %, is far above
+        // it. A cycle with skipped ticks may warn: the setpoint after a skip jumps ahead, and
+        // at the 1 Hz cycle's ~480 rad/s the servo's catch-up took 3.0 N m of 3.8 in CI
+        // (2 skipped ticks, psi_1R at 12.4 %). Every cycle without a skip is OK.
+        if misses == misses_before {
+            assert_eq!(fields[5], "OK", "{line}");
+        } else {
+            assert!(fields[5] == "OK" || fields[5] == "WARN", "{line}");
+        }
+        misses_before = misses;
     }
     // The same telemetry: each motor's least margin over the monitor's lines is the replay's
     // least margin (one decimal of a per cent), unless the replay's least fell in the cycle
@@ -248,6 +261,40 @@ fn check_monitor_lines(text: &str, s: &serde_json::Value) {
             least_pct[j]
         );
     }
+}
+
+/// The monitor check on what CI printed at stop 15 (fixtures/replay-1hz-2-skips*: the replay's
+/// JSON and the monitor's first 19 lines): 2 skipped ticks in cycle 12, whose line warns. It
+/// passes; the same warning in cycle 13, which skipped nothing, fails it.
+#[test]
+fn the_monitor_may_warn_only_in_a_cycle_with_skipped_ticks() {
+    let fixtures = manifest().join("hil-tests/fixtures");
+    let json = std::fs::read_to_string(fixtures.join("replay-1hz-2-skips.json")).unwrap();
+    let s: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let text = std::fs::read_to_string(fixtures.join("replay-1hz-2-skips-monitor.txt")).unwrap();
+    assert_eq!(num(&s, "deadline_misses"), 2.0);
+    assert!(
+        text.lines()
+            .nth(12)
+            .unwrap()
+            .ends_with("| misses 2 | missed-samples 2 | WARN")
+    );
+    check_monitor_lines(&text, &s);
+
+    let moved: String = text
+        .lines()
+        .enumerate()
+        .map(|(k, l)| match k {
+            12 => l.replace("| WARN", "| OK"),
+            13 => l.replace("| OK", "| WARN"),
+            _ => l.to_string(),
+        } + "\n")
+        .collect();
+    let judged = std::panic::catch_unwind(|| check_monitor_lines(&moved, &s));
+    assert!(
+        judged.is_err(),
+        "a warning in a cycle without a skip passed"
+    );
 }
 
 /// `pmc record --can` on a real bus: every standard frame on vcan0 is in the MCAP file's
