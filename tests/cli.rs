@@ -44,7 +44,25 @@ const SPEC_UNSCHEDULED_NM: [f64; 5] = [0.9161, 3.805, 8.619, 15.36, 24.03];
 
 #[test]
 fn table1_reproduces_the_unscheduled_peaks_and_cuts_them_by_40_percent() {
-    let out = ok_stdout(&["table1", "--json"]);
+    // The heuristic and the unscheduled peaks do not depend on the optimal and smooth
+    // schedulers' grid, which the table also solves (tests/schedulers.rs judges those): a
+    // coarse one, 200 intervals a leg instead of 1000, keeps this test's run at about a sixth
+    // (at 100 the smooth scheduler finds no timing within its torque-rate limit). The heuristic's
+    // peaks are bit for bit those of the reference file (checked once by hand at 3000 samples).
+    let dir = scratch("table1");
+    let robot = dir.join("pmc.toml");
+    let fine = "grid-intervals-per-leg = 1000\n";
+    assert!(
+        reference_toml().contains(fine),
+        "rt-config/pmc.toml's grid changed"
+    );
+    std::fs::write(
+        &robot,
+        reference_toml().replace(fine, "grid-intervals-per-leg = 200\n"),
+    )
+    .unwrap();
+    let robot = robot.to_str().unwrap();
+    let out = ok_stdout(&["table1", "--json", "--robot", robot]);
     let rows: Vec<serde_json::Value> = serde_json::from_str(&out).unwrap();
     assert_eq!(rows.len(), 5);
     for (row, spec) in rows.iter().zip(SPEC_UNSCHEDULED_NM) {
@@ -62,7 +80,7 @@ fn table1_reproduces_the_unscheduled_peaks_and_cuts_them_by_40_percent() {
         assert!(row["iterations"].as_u64().unwrap() >= 1);
         assert!(row["paper_original_nm"].as_f64().is_some());
     }
-    let md = ok_stdout(&["table1", "--samples", "600"]);
+    let md = ok_stdout(&["table1", "--samples", "600", "--robot", robot]);
     assert_eq!(md.lines().count(), 7, "header, rule and five rows:\n{md}");
 }
 
