@@ -241,3 +241,40 @@ fn can_frames_are_recorded_on_their_own_channel() {
     assert_eq!(back.can_frames, frames);
     assert_eq!(back.samples.len(), 5);
 }
+
+#[test]
+fn a_finished_recording_with_a_flipped_byte_is_an_error_not_a_shorter_recording() {
+    let d = dir("flip");
+    let path = d.join("rec.mcap");
+    let sent = samples(3000, 17);
+    let mut rec = TelemetryRecorder::create(&path, 2_000_000).unwrap();
+    for (i, s) in sent.iter().enumerate() {
+        rec.write_sample(s, i as u64 * 2_000_000).unwrap();
+        // A chunk a second, as `pmc record` flushes: several chunks to land in.
+        rec.flush_if_due(i as u64 * 2_000_000).unwrap();
+    }
+    rec.finish().unwrap();
+    let good = std::fs::read(&path).unwrap();
+    assert_eq!(read_recording(&path).unwrap().samples.len(), sent.len());
+    // Bytes a tenth to nine tenths into the file: inside the chunks' compressed data, each
+    // caught by zstd's frame check or the chunk's CRC. Before, the reader took the first such
+    // error for a killed recorder's end and returned the samples before it.
+    for tenth in 1..10 {
+        let mut bytes = good.clone();
+        let at = bytes.len() * tenth / 10;
+        bytes[at] ^= 0xFF;
+        let bad = d.join(format!("flipped-{tenth}.mcap"));
+        std::fs::write(&bad, bytes).unwrap();
+        match read_recording(&bad) {
+            Err(e) => {
+                let text = e.to_string();
+                assert!(text.contains(&bad.display().to_string()), "{text}");
+            }
+            Ok(r) => panic!(
+                "byte {at} flipped: read as a recording of {} samples (complete {})",
+                r.samples.len(),
+                r.complete
+            ),
+        }
+    }
+}

@@ -14,7 +14,7 @@ use std::process::Command;
 use peppermill::{
     CAN_SCHEMA_NAME, CAN_TOPIC, RECORDING_PROFILE, RecordedCanFrame, TELEMETRY_SCHEMA_NAME,
     TELEMETRY_SCHEMA_VERSION, TELEMETRY_TOPIC, TelemetryRecorder, TelemetrySample, part_path,
-    sample_to_json,
+    read_recording, sample_to_json,
 };
 use serde_json::{Value, json};
 
@@ -252,4 +252,70 @@ fn a_killed_recorders_part_file_streams_every_flushed_message_in_the_mcap_projec
         "every flushed sample, none of the rest"
     );
     check_telemetry(&telemetry, &sent, receive_ns);
+}
+
+/// The other way round: a file the MCAP project's Python writer made. Uncompressed chunks
+/// read like pmc's own zstd ones; lz4 chunks (pmc is built without lz4) are refused with an
+/// error naming the file and the compression, never read as an empty or cut-short recording.
+#[test]
+fn a_recording_from_the_mcap_projects_writer_reads_uncompressed_and_refuses_lz4() {
+    let d = dir("pywriter");
+    let sent = samples(40);
+    let jsonl = d.join("samples.jsonl");
+    let lines: String = sent
+        .iter()
+        .map(|s| format!("{}\n", sample_to_json(s)))
+        .collect();
+    std::fs::write(&jsonl, lines).unwrap();
+    let write = |compression: &str| {
+        let out_path = d.join(format!("{compression}.mcap"));
+        let script = format!(
+            r#"
+import sys
+from mcap.writer import Writer, CompressionType
+with open({out:?}, "wb") as f:
+    w = Writer(f, compression=CompressionType.{compression})
+    w.start(profile="pmc", library="python mcap")
+    sid = w.register_schema(name="{schema}", encoding="jsonschema", data=b"{{}}")
+    cid = w.register_channel(topic="{topic}", message_encoding="json", schema_id=sid,
+                             metadata={{"period_ns": "{period}"}})
+    for i, line in enumerate(open({jsonl:?}, "rb")):
+        w.add_message(channel_id=cid, log_time=i * {period}, publish_time=i * {period},
+                      data=line.rstrip(b"\n"))
+    w.finish()
+"#,
+            out = out_path.display().to_string(),
+            jsonl = jsonl.display().to_string(),
+            schema = TELEMETRY_SCHEMA_NAME,
+            topic = TELEMETRY_TOPIC,
+            period = PERIOD_NS,
+        );
+        let out = Command::new("python3")
+            .args(["-c", &script])
+            .output()
+            .expect("python3 runs (needs the PyPI mcap package: ./run-tests.sh installs it)");
+        assert!(
+            out.status.success(),
+            "the Python writer failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        out_path
+    };
+
+    let plain = read_recording(&write("NONE")).expect("uncompressed chunks read");
+    assert!(plain.complete);
+    assert_eq!(plain.period_ns, Some(PERIOD_NS));
+    assert_eq!(plain.samples.len(), sent.len());
+    for (a, b) in sent.iter().zip(&plain.samples) {
+        assert_eq!(sample_to_json(a), sample_to_json(b));
+    }
+
+    let lz4 = write("LZ4");
+    let err = read_recording(&lz4)
+        .expect_err("lz4 chunks are refused")
+        .to_string();
+    assert!(
+        err.contains(&lz4.display().to_string()) && err.contains("lz4"),
+        "{err}"
+    );
 }

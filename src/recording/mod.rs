@@ -13,9 +13,12 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
+use mcap::McapError;
 use serde_json::{Map, Number, Value};
 
 use pmc_rt::TelemetrySample;
+
+mod records;
 
 /// Topic of the telemetry channel.
 pub const TELEMETRY_TOPIC: &str = "/pmc/telemetry";
@@ -648,59 +651,94 @@ pub struct Recording {
 }
 
 /// Reopens a recording (finished, or the `.part` a killed recorder left: every complete chunk
-/// is read, the rest is ignored and `complete` is false).
+/// is read, the record the file ends in is ignored and `complete` is false). Only a file that
+/// ends in the middle of a record is read as a killed recorder's: a chunk that fails its CRC or
+/// its decompression, or uses a compression pmc is not built with (lz4), is an error naming
+/// the file, wherever it lies, never a recording cut short there.
 pub fn read_recording(path: &Path) -> Result<Recording, RecordingError> {
     let bytes = std::fs::read(path).map_err(io_err(path))?;
-    let complete = mcap::MessageStream::new(&bytes)
-        .map(|s| s.into_iter().all(|m| m.is_ok()))
-        .unwrap_or(false);
-    let stream =
-        mcap::MessageStream::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
-            .map_err(mcap_err(path))?;
+    let complete = records::for_each_record(path, &bytes, false, |_| Ok(())).is_ok();
     let mut rec = Recording {
         complete,
         ..Recording::default()
     };
-    for message in stream {
-        let message = match message {
-            Ok(m) => m,
-            // A crashed recording ends in a partial record: stop there.
-            Err(_) if !complete => break,
-            Err(source) => return Err(mcap_err(path)(source)),
-        };
-        match message.channel.topic.as_str() {
-            TELEMETRY_TOPIC => {
-                if rec.period_ns.is_none() {
-                    rec.period_ns = message
-                        .channel
-                        .metadata
-                        .get("period_ns")
-                        .and_then(|p| p.parse().ok());
-                }
-                let index = rec.samples.len();
-                let decode = |reason: String| RecordingError::Decode {
-                    path: path.to_path_buf(),
-                    index,
-                    reason,
-                };
-                let v: Value =
-                    serde_json::from_slice(&message.data).map_err(|e| decode(e.to_string()))?;
-                rec.samples.push(sample_from_json(&v).map_err(decode)?);
-                rec.log_times_ns.push(message.log_time);
+    let mut channels: BTreeMap<u16, mcap::records::Channel> = BTreeMap::new();
+    let walk = records::for_each_record(path, &bytes, true, |record| {
+        match record {
+            mcap::records::Record::Channel(c) => {
+                channels.insert(c.id, c);
             }
-            CAN_TOPIC => {
-                if let Some(f) = serde_json::from_slice(&message.data)
-                    .ok()
-                    .as_ref()
-                    .and_then(can_frame_from_json)
-                {
-                    rec.can_frames.push(f);
-                }
+            mcap::records::Record::Message { header, data } => {
+                let channel = channels.get(&header.channel_id).ok_or_else(|| {
+                    mcap_err(path)(McapError::UnknownChannel(
+                        header.sequence,
+                        header.channel_id,
+                    ))
+                })?;
+                read_message(path, &mut rec, channel, header.log_time, &data)?;
             }
             _ => {}
         }
+        Ok(())
+    });
+    match walk {
+        // A killed recorder's file ends inside a record, or in the chunk it was writing, whose
+        // length is still the writer's placeholder (u64::MAX, mcap 0.26 `write_placeholder_header`):
+        // what came before is the recording. Everything else (a chunk's CRC or decompression
+        // failed, lz4) is an error.
+        Err(RecordingError::Mcap {
+            source:
+                McapError::UnexpectedEof
+                | McapError::RecordTooLarge {
+                    opcode: mcap::records::op::CHUNK,
+                    len: u64::MAX,
+                },
+            ..
+        }) if !complete => Ok(rec),
+        Err(e) => Err(e),
+        Ok(()) => Ok(rec),
     }
-    Ok(rec)
+}
+
+/// One message of `channel`: a telemetry sample (decoded, or the error naming its index) or a
+/// CAN frame; other topics are skipped.
+fn read_message(
+    path: &Path,
+    rec: &mut Recording,
+    channel: &mcap::records::Channel,
+    log_time: u64,
+    data: &[u8],
+) -> Result<(), RecordingError> {
+    match channel.topic.as_str() {
+        TELEMETRY_TOPIC => {
+            if rec.period_ns.is_none() {
+                rec.period_ns = channel
+                    .metadata
+                    .get("period_ns")
+                    .and_then(|p| p.parse().ok());
+            }
+            let index = rec.samples.len();
+            let decode = |reason: String| RecordingError::Decode {
+                path: path.to_path_buf(),
+                index,
+                reason,
+            };
+            let v: Value = serde_json::from_slice(data).map_err(|e| decode(e.to_string()))?;
+            rec.samples.push(sample_from_json(&v).map_err(decode)?);
+            rec.log_times_ns.push(log_time);
+        }
+        CAN_TOPIC => {
+            if let Some(f) = serde_json::from_slice(data)
+                .ok()
+                .as_ref()
+                .and_then(can_frame_from_json)
+            {
+                rec.can_frames.push(f);
+            }
+        }
+        _ => {}
+    }
+    Ok(())
 }
 
 /// Tick gaps of a sample sequence: the samples missing between consecutive ticks (a tick not
