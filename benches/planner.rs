@@ -14,7 +14,10 @@ use peppermill::{
 const SAMPLES: usize = 3000;
 
 fn config() -> PmcConfig {
-    PmcConfig::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("rt-config/pmc.toml")).unwrap()
+    PmcConfig::load(
+        &Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/..")).join("rt-config/pmc.toml"),
+    )
+    .unwrap()
 }
 
 fn heuristic_all_frequencies(c: &mut Criterion) {

@@ -16,7 +16,7 @@ use peppermill::{
 };
 
 fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
 }
 
 /// The four drives at the table's start, started up and enabled as the executor does it, and

@@ -18,7 +18,7 @@ use peppermill::{
 use pmc_proto::telemetry::PATH_OVERRIDE_RAMP;
 
 fn root() -> &'static Path {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
+    Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
 }
 
 /// TPDO1 of each drive in Operation Enabled at `counts`, and with `heartbeats` the four

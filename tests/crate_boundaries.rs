@@ -105,6 +105,8 @@ fn the_workspace_has_one_crate_per_boundary() {
     let g = Graph::from_metadata(&metadata());
     let expected = [
         "pmc",
+        // The criterion benchmarks (benches/), bench targets only.
+        "pmc-benches",
         "pmc-config",
         "pmc-dynamics",
         "pmc-model",
