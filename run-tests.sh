@@ -16,8 +16,12 @@ end_step() { # the running step finished: print and record its time
   step_names+=("$step_now") step_secs+=("$took") step_now=''
 }
 step() { end_step; step_now="$*" step_t0=$SECONDS; printf '\n=== %s\n' "$*"; }
+fuzz_build_pid=''
 report() { # on exit, success or not: the table of step times, then the verdict
   local rc=$? i
+  # A failed test step leaves the fuzz build running beside it: stop it.
+  # (setsid made it a process group of its own: cargo and rustc go with it.)
+  if [ -n "$fuzz_build_pid" ]; then kill -- "-$fuzz_build_pid" 2>/dev/null || true; fi
   if [ "$rc" -ne 0 ] && [ -n "$step_now" ]; then
     step_names+=("$step_now (FAILED, exit $rc)") step_secs+=($((SECONDS - step_t0)))
   fi
@@ -51,10 +55,26 @@ step "cargo clippy --workspace --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
 
 step "unit and integration tests of every crate (cargo test --workspace)"
+cargo test --workspace --no-run
+# The fuzz build (its own workspace and target folder) runs beside the tests: they keep one
+# CPU of two busy for about a third of their time, and it compiles mostly one crate at a time.
+# Its output is shown in the fuzz step; a failed build fails that step.
+fuzz_build_log=$(mktemp "${TMPDIR:-/tmp}/pmc-fuzz-build.XXXXXX")
+PMC_FUZZ_STEP=build setsid bash fuzz/run.sh >"$fuzz_build_log" 2>&1 &
+fuzz_build_pid=$!
 cargo test --workspace
 
 step "fuzz targets: table reader, CAN decoder, config loaders (fuzz/run.sh, bounded time each)"
-bash fuzz/run.sh
+fuzz_build_rc=0
+wait "$fuzz_build_pid" || fuzz_build_rc=$?
+fuzz_build_pid=''
+cat "$fuzz_build_log"
+rm -f "$fuzz_build_log"
+if [ "$fuzz_build_rc" -ne 0 ]; then
+  echo "run-tests.sh: the fuzz build failed (exit $fuzz_build_rc)" >&2
+  exit "$fuzz_build_rc"
+fi
+PMC_FUZZ_STEP=run bash fuzz/run.sh
 
 step "hil-tests: the bus itself (candump/cansend on vcan)"
 bash hil-tests/uml/selftest.sh

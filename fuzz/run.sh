@@ -9,7 +9,9 @@
 # targets are safe Rust, so ASan would add little). `-a` keeps debug assertions and overflow
 # checks on, so an integer overflow is a crash as in a debug build.
 #
-# Environment: PMC_FUZZ_SECONDS (per target, default 25), PMC_FUZZ_TARGETS (default: all),
+# Environment: PMC_FUZZ_STEP (build, run or all, the default: run-tests.sh builds beside the
+# unit tests, then runs; `run` still calls cargo fuzz, which rebuilds what is stale),
+# PMC_FUZZ_SECONDS (per target, default 25), PMC_FUZZ_TARGETS (default: all),
 # PMC_FUZZ_JOBS (targets at once, default the CPU count),
 # PMC_FUZZ_TARGET_DIR (default fuzz/target). The corpus grows in fuzz/corpus/<target> (not
 # committed), seeded from fuzz/seeds/<target>; a crash leaves its input in fuzz/artifacts/.
@@ -27,10 +29,16 @@ if ! command -v cargo-fuzz >/dev/null; then
   exit 1
 fi
 
+fuzz_step=${PMC_FUZZ_STEP:-all}
+case "$fuzz_step" in
+  build | run | all) ;;
+  *) echo "fuzz/run.sh: PMC_FUZZ_STEP must be build, run or all, not '$fuzz_step'" >&2; exit 1 ;;
+esac
 t0=$(date +%s)
 cargo fuzz build "${flags[@]}"
 t1=$(date +%s)
 echo "fuzz/run.sh: built ${#targets[@]} targets in $((t1 - t0)) s"
+[ "$fuzz_step" != build ] || exit 0
 
 # The targets run side by side, PMC_FUZZ_JOBS at a time (default: the machine's CPUs), each
 # still for its own PMC_FUZZ_SECONDS: the same fuzzing per target in less wall time.
