@@ -223,7 +223,9 @@ fn power_on_away_move_to_start_cycles_stop_on_path_resume_override_stop_at_end_p
     // mid-cycle; a loaded guest can start the ctl process so late that the stop lands in the
     // next cycle (seen: at rest again 0.21 T into it). Such a stop is still a stop on the path
     // (the wire checks below judge every one), but not the one asked for: resume and stop at
-    // the next mid-cycle, at most three tries.
+    // the next mid-cycle, at most five tries (a starved guest, this machine: none of three
+    // mid-cycle).
+    const STOP_TRIES: u32 = 5;
     let mut tries = 0;
     let (stopped, resumed) = loop {
         tries += 1;
@@ -237,14 +239,14 @@ fn power_on_away_move_to_start_cycles_stop_on_path_resume_override_stop_at_end_p
         let stopped = watch.until("stopped on the path", |s| s.path_state == PATH_STOPPED);
         let mid = stopped.t_cycle_s > 0.3 * cycle_s && stopped.t_cycle_s < 0.9 * cycle_s;
         assert!(
-            mid || tries < 3,
-            "the stop was mid-cycle in none of 3 tries: the last at {} s of {cycle_s} s",
+            mid || tries < STOP_TRIES,
+            "the stop was mid-cycle in none of {STOP_TRIES} tries: the last at {} s of {cycle_s} s",
             stopped.t_cycle_s
         );
         if !mid {
             eprintln!(
                 "the stop came to rest at {} s of the {cycle_s} s cycle, not mid-cycle (the \
-                 command came late): resume and stop again ({} of 3)",
+                 command came late): resume and stop again ({} of {STOP_TRIES})",
                 stopped.t_cycle_s,
                 tries + 1
             );

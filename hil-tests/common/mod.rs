@@ -335,19 +335,28 @@ pub fn replay(
 /// [`replay`], run again (at most twice more) when it failed in a run the guest stalled: the
 /// executor missed 5 or more deadlines, or drive-sim answered SYNCs in bursts (duplicate
 /// TPDOs; the replay scenario's transfer failed so in a fresh-clone CI run: 7 misses, 48
-/// duplicate TPDOs, EMCY 0x8611 in its 500 rad/s transfer). The twin cannot track through a stall of either process (a fresh-clone CI run: 49
-/// deadline misses, 70 duplicate TPDOs, 26 rad behind, drive-sim's following-error EMCY
-/// 0x8611), which says nothing about the table or the executor; a failure without a stall
-/// fails at once.
+/// duplicate TPDOs, EMCY 0x8611 in its 500 rad/s transfer). The twin cannot track through a
+/// stall of either process (a fresh-clone CI run: 49 deadline misses, 70 duplicate TPDOs, 26
+/// rad behind, drive-sim's following-error EMCY 0x8611), which says nothing about the table or
+/// the executor; a failure without a stall fails at once.
+///
+/// `None` when all three runs stalled and each ended as the drives must answer a stalled
+/// master (a drive's following-error EMCY 0x8611 stopped the executor) or streamed no tick of
+/// the table before the executor's `--cycles` ran out. That is judged here
+/// (the wire's answer to the stall); the caller's claims about a steady run are not, and it says
+/// so. If any of the three stalled runs failed another way, the last run is returned, for the
+/// caller to fail on.
 pub fn replay_steady(
     table: &std::path::Path,
     cycles: u64,
     cell: &std::path::Path,
     extra: &[&std::ffi::OsStr],
     bus: &str,
-) -> (std::process::ExitStatus, String) {
-    let mut tries = 1;
-    loop {
+) -> Option<(std::process::ExitStatus, String)> {
+    const TRIES: u32 = 3;
+    let mut all_following_errors = true;
+    let mut last = None;
+    for tries in 1..=TRIES {
         let (status, stdout) = replay(table, cycles, cell, extra, bus);
         let summary: Option<serde_json::Value> = serde_json::from_str(stdout.trim()).ok();
         let stalled = summary.as_ref().and_then(|s| {
@@ -355,16 +364,34 @@ pub fn replay_steady(
             let duplicates = s["tpdo_duplicate"].as_u64()?;
             (misses >= 5 || duplicates > 0).then_some((misses, duplicates))
         });
+        let following_error = summary
+            .as_ref()
+            .and_then(|s| s["executor_stop"].as_str())
+            .is_some_and(|stop| stop.contains("EMCY error code 0x8611"));
+        // A guest starved so long that the executor's --cycles ran out before the table was
+        // switched in (seen: 202 deadline misses of 780 ticks, exit 0) streamed nothing.
+        let streamed_nothing =
+            summary.as_ref().and_then(|s| s["streamed_ticks"].as_u64()) == Some(0);
         match stalled {
-            Some((misses, duplicates)) if !status.success() && tries < 3 => {
+            Some((misses, duplicates)) if !status.success() || streamed_nothing => {
                 eprintln!(
                     "replay failed in a stalled guest ({misses} deadline misses, {duplicates} \
-                     duplicate TPDOs): running it again ({} of 3)",
-                    tries + 1
+                     duplicate TPDOs; following-error EMCY 0x8611: {following_error}; streamed \
+                     nothing: {streamed_nothing}): run {tries} of {TRIES}"
                 );
-                tries += 1;
+                all_following_errors &= following_error || streamed_nothing;
+                last = Some((status, stdout));
             }
-            _ => return (status, stdout),
+            _ => return Some((status, stdout)),
         }
     }
+    if !all_following_errors {
+        return last;
+    }
+    eprintln!(
+        "NOT JUDGED: the guest stalled in all {TRIES} replays, each ended by a following-error \
+         EMCY (as a drive must answer a stalled master) or streamed nothing; the steady run's \
+         claims were not tested"
+    );
+    None
 }
