@@ -354,7 +354,7 @@ pub fn replay_steady(
     bus: &str,
 ) -> Option<(std::process::ExitStatus, String)> {
     const TRIES: u32 = 3;
-    let mut all_following_errors = true;
+    let mut all_answered_the_stall = true;
     let mut last = None;
     for tries in 1..=TRIES {
         let (status, stdout) = replay(table, cycles, cell, extra, bus);
@@ -379,13 +379,13 @@ pub fn replay_steady(
                      duplicate TPDOs; following-error EMCY 0x8611: {following_error}; streamed \
                      nothing: {streamed_nothing}): run {tries} of {TRIES}"
                 );
-                all_following_errors &= following_error || streamed_nothing;
+                all_answered_the_stall &= following_error || streamed_nothing;
                 last = Some((status, stdout));
             }
             _ => return Some((status, stdout)),
         }
     }
-    if !all_following_errors {
+    if !all_answered_the_stall {
         return last;
     }
     eprintln!(

@@ -6,7 +6,7 @@
 #   PMC_BIN=$PWD/target/debug/pmc hil-tests/uml/run.sh hil-tests/uml/stall.sh 2 0.1 \
 #     target/debug/deps/hil_replay-HASH --ignored --test-threads=1 --nocapture replay_of_the_1_hz
 #
-# With 2 and 0.1 every 1 Hz twin replay ended on a following-error EMCY 0x8611 (13-39 deadline
+# With 2 and 0.1 every 1 Hz twin replay ended on a following-error EMCY 0x8611 (13-50 deadline
 # misses), and the test said NOT JUDGED (docs/hil.md, hil_replay). A 25 ms stop every 3 s gave
 # 37-49 misses and hundreds of duplicate TPDOs: UML stretches short stops. Exit status: the
 # command's.

@@ -58,7 +58,8 @@ fn open_chunk<'a>(
     data: &'a [u8],
 ) -> Result<Cow<'a, [u8]>, McapError> {
     let content: Cow<'a, [u8]> = match header.compression.as_str() {
-        "" => Cow::Borrowed(data),
+        "" if data.len() as u64 == header.uncompressed_size => Cow::Borrowed(data),
+        "" => return Err(McapError::UnexpectedEoc),
         "zstd" => {
             if header.uncompressed_size > CHUNK_LIMIT {
                 return Err(McapError::ChunkTooLarge(header.uncompressed_size));
@@ -76,9 +77,6 @@ fn open_chunk<'a>(
         }
         other => return Err(McapError::UnsupportedCompression(other.to_string())),
     };
-    if content.len() as u64 != header.uncompressed_size {
-        return Err(McapError::UnexpectedEoc);
-    }
     // A CRC of 0 means none was computed (MCAP spec, Chunk record).
     if header.uncompressed_crc != 0 {
         let calculated = crc32fast::hash(&content);
